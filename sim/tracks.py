@@ -31,6 +31,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 import pybullet as p
 
@@ -70,12 +72,20 @@ class TrackTraction:
         self.dt = dt
         self.total_mass = total_mass
         self.params = params or TractionParams()
+        self.set_params(self.params)
         self.track_speed = np.zeros(2)  # commanded belt speed, left and right (m/s)
-        self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._prev: dict[int, list[tuple[float, float, float, float, float]]] | None = None
         self.match_radius = 0.03  # m, a contact that moved less than this on its link is the same contact
         # The latest per-step diagnostics (used by odometry, rewards and tests).
         self.last_contact_count = 0
         self.last_belt_slip = np.zeros(2)
+
+    def set_params(self, params: TractionParams) -> None:
+        """Change the contact parameters (domain randomisation does this per episode)."""
+        self.params = params
+        self._stiffness = self.total_mass * (2.0 * np.pi * params.bristle_hz) ** 2
+        self._damping = params.damping_ratio * self.total_mass / self.dt
+        self._mu = (params.mu_long * params.traction_scale, params.mu_lat * params.traction_scale)
 
     def reset(self) -> None:
         self.track_speed[:] = 0.0
@@ -90,81 +100,110 @@ class TrackTraction:
     def apply(self) -> int:
         """Compute and apply the belt forces for the coming physics step.
 
-        Returns the number of belt contacts that received a force.
+        Returns the number of belt contacts that received a force.  This runs
+        once per physics step for ~10-20 contacts: plain float arithmetic is
+        several times faster than numpy at that size.
         """
         c = self.client
-        contacts = p.getContactPoints(bodyA=self.robot_id, physicsClientId=c)
-        belt = [ct for ct in contacts if ct[3] in self.link_side and ct[9] > 0.0]
-        self.last_contact_count = len(belt)
-        if not belt:
+        rid = self.robot_id
+        side_of = self.link_side
+        contacts = [
+            ct for ct in p.getContactPoints(bodyA=rid, physicsClientId=c) if ct[9] > 0.0 and ct[3] in side_of
+        ]
+        n = len(contacts)
+        self.last_contact_count = n
+        if n == 0:
             self._prev = None
             self.last_belt_slip[:] = 0.0
             return 0
 
-        links = np.fromiter((ct[3] for ct in belt), dtype=np.int64, count=len(belt))
-        pos = np.array([ct[5] for ct in belt])
-        n_out = -np.array([ct[7] for ct in belt])  # normalOnB points from the ground into the robot
-        normal = np.fromiter((ct[9] for ct in belt), dtype=float, count=len(belt))
+        _, base_orn = p.getBasePositionAndOrientation(rid, physicsClientId=c)
+        m = p.getMatrixFromQuaternion(base_orn)
+        y0, y1, y2 = m[1], m[4], m[7]  # base y axis (the axles) in world
+        x0, x1, x2 = m[0], m[3], m[6]
+        z0, z1, z2 = m[2], m[5], m[8]
+        states = dict(zip(self.links, p.getLinkStates(rid, self.links, computeLinkVelocity=1, physicsClientId=c)))
 
-        _, base_orn = p.getBasePositionAndOrientation(self.robot_id, physicsClientId=c)
-        y_axle = np.array(p.getMatrixFromQuaternion(base_orn))[[1, 4, 7]]  # base y axis in world
+        total_n = 0.0
+        for ct in contacts:
+            total_n += ct[9]
+        k_all, d_all, dt = self._stiffness / total_n, self._damping / total_n, self.dt
+        mu_long, mu_lat = self._mu
+        speed = self.track_speed
+        prev = self._prev or {}
+        match_r2 = self.match_radius * self.match_radius
+        new_prev: dict[int, list[tuple[float, float, float, float, float]]] = {}
+        slip_sum = [0.0, 0.0]
+        n_sum = [0.0, 0.0]
+        sqrt = math.sqrt
+        apply_force, wf = p.applyExternalForce, p.WORLD_FRAME
 
-        # Velocity of the robot's material at each contact point, and the contact
-        # position in its link's frame (to recognise the same contact next step).
-        group_links, group = np.unique(links, return_inverse=True)
-        states = p.getLinkStates(self.robot_id, group_links.tolist(), computeLinkVelocity=1, physicsClientId=c)
-        g_com = np.array([st[0] for st in states])
-        g_lin = np.array([st[6] for st in states])
-        g_ang = np.array([st[7] for st in states])
-        g_rot = np.array([p.getMatrixFromQuaternion(st[1]) for st in states]).reshape(-1, 3, 3)
-        rel = pos - g_com[group]
-        v_point = g_lin[group] + np.cross(g_ang[group], rel)
-        local = np.einsum("nji,nj->ni", g_rot[group], rel)
+        for ct in contacts:
+            li = ct[3]
+            px, py, pz = ct[5]
+            bx, by, bz = ct[7]
+            nx, ny, nz = -bx, -by, -bz  # normalOnB points from the ground into the robot
+            normal = ct[9]
+            st = states[li]
+            cx, cy, cz = st[0]
+            vx, vy, vz = st[6]
+            wx, wy, wz = st[7]
+            rx, ry, rz = px - cx, py - cy, pz - cz
+            # Velocity of the robot's material at the contact.
+            vx += wy * rz - wz * ry
+            vy += wz * rx - wx * rz
+            vz += wx * ry - wy * rx
+            # Belt tangent t = y x n_out; lateral l = y - n_out (n_out . y).
+            tx, ty, tz = y1 * nz - y2 * ny, y2 * nx - y0 * nz, y0 * ny - y1 * nx
+            tn = sqrt(tx * tx + ty * ty + tz * tz)
+            side = side_of[li]
+            if tn > 0.2:
+                tx, ty, tz = tx / tn, ty / tn, tz / tn
+                belt = speed[side]
+            else:  # contact on the side face of a belt: no belt drive
+                belt = 0.0
+            ndy = nx * y0 + ny * y1 + nz * y2
+            lx, ly, lz = y0 - nx * ndy, y1 - ny * ndy, y2 - nz * ndy
+            ln = sqrt(lx * lx + ly * ly + lz * lz) or 1e-9
+            lx, ly, lz = lx / ln, ly / ln, lz / ln
+            s_long = vx * tx + vy * ty + vz * tz + belt
+            s_lat = vx * lx + vy * ly + vz * lz
 
-        # Belt tangent: perpendicular to the axle and the contact normal.
-        tangent = np.cross(y_axle, n_out)
-        tnorm = np.linalg.norm(tangent, axis=1)
-        on_belt = tnorm > 0.2  # a contact on the side face of a belt gets no belt drive
-        tangent /= np.maximum(tnorm, 1e-9)[:, None]
-        lateral = np.cross(n_out, tangent)
-        side = np.fromiter((self.link_side[li] for li in links.tolist()), dtype=np.int64, count=len(belt))
-        v_belt = np.where(on_belt, self.track_speed[side], 0.0)[:, None] * tangent
-        slip_vec = v_point + v_belt
-        slip = np.stack([(slip_vec * tangent).sum(axis=1), (slip_vec * lateral).sum(axis=1)], axis=1)
-
-        # Bristle state of each contact: carried over from the contact of the same
-        # link that was within match_radius of it in the link frame last step.
-        z = np.zeros((len(belt), 2))
-        prev = self._prev
-        if prev is not None:
-            p_links, p_local, p_z = prev
-            d2 = ((local[:, None, :] - p_local[None, :, :]) ** 2).sum(axis=2)
-            d2[links[:, None] != p_links[None, :]] = np.inf
-            nearest = d2.argmin(axis=1)
-            hit = d2[np.arange(len(belt)), nearest] < self.match_radius**2
-            z[hit] = p_z[nearest[hit]]
-        z += slip * self.dt
-
-        prm = self.params
-        share = normal / normal.sum()
-        stiffness = self.total_mass * (2.0 * np.pi * prm.bristle_hz) ** 2 * share
-        damping = prm.damping_ratio * self.total_mass / self.dt * share
-        f = -(stiffness[:, None] * z + damping[:, None] * slip)
-        limit = np.array([prm.mu_long * prm.traction_scale, prm.mu_lat])[None, :] * normal[:, None]
-        ratio = np.sqrt(((f / limit) ** 2).sum(axis=1))
-        over = ratio > 1.0
-        if over.any():
-            # Sliding: the force sits on the friction ellipse and the bristle
-            # stretches no further than that force allows.
-            f[over] /= ratio[over, None]
-            z[over] = -(f[over] + damping[over, None] * slip[over]) / stiffness[over, None]
-        self._prev = (links, local, z)
-
-        force = f[:, 0:1] * tangent + f[:, 1:2] * lateral
-        rid = self.robot_id
-        for li, fi, pi in zip(links.tolist(), force.tolist(), pos.tolist()):
-            p.applyExternalForce(rid, li, fi, pi, p.WORLD_FRAME, physicsClientId=c)
-        for k in (0, 1):
-            m = side == k
-            self.last_belt_slip[k] = float((share[m] * slip[m, 0]).sum() / share[m].sum()) if m.any() else 0.0
-        return len(belt)
+            # Bristle carried over from the same contact last step (same link,
+            # within match_radius in a frame moving with the robot).
+            qx, qy, qz = rx * x0 + ry * x1 + rz * x2, rx * y0 + ry * y1 + rz * y2, rx * z0 + ry * z1 + rz * z2
+            z_long, z_lat = s_long * dt, s_lat * dt
+            best = match_r2
+            for ox, oy, oz, ol, ot in prev.get(li, ()):
+                d2 = (qx - ox) ** 2 + (qy - oy) ** 2 + (qz - oz) ** 2
+                if d2 < best:
+                    best, zl, zt = d2, ol, ot
+            if best < match_r2:
+                z_long += zl
+                z_lat += zt
+            k, d = k_all * normal, d_all * normal
+            f_long = -(k * z_long + d * s_long)
+            f_lat = -(k * z_lat + d * s_lat)
+            ratio = sqrt((f_long / (mu_long * normal)) ** 2 + (f_lat / (mu_lat * normal)) ** 2)
+            if ratio > 1.0:
+                # Sliding: the force sits on the friction ellipse and the bristle
+                # stretches no further than that force allows.
+                f_long /= ratio
+                f_lat /= ratio
+                z_long = -(f_long + d * s_long) / k
+                z_lat = -(f_lat + d * s_lat) / k
+            new_prev.setdefault(li, []).append((qx, qy, qz, z_long, z_lat))
+            apply_force(
+                rid,
+                li,
+                (f_long * tx + f_lat * lx, f_long * ty + f_lat * ly, f_long * tz + f_lat * lz),
+                (px, py, pz),
+                wf,
+                physicsClientId=c,
+            )
+            slip_sum[side] += normal * s_long
+            n_sum[side] += normal
+        self._prev = new_prev
+        for k_side in (0, 1):
+            self.last_belt_slip[k_side] = slip_sum[k_side] / n_sum[k_side] if n_sum[k_side] > 0 else 0.0
+        return n

@@ -1,0 +1,199 @@
+"""State estimators (filterpy), run identically in the simulator and on the robot.
+
+They run once per control period (20 Hz by default) on the latest sensor
+reading: cheap enough for training throughput and the same cadence on both
+sides.  One filter covers all four flippers (8 states) rather than four
+filters, as DESIGN.md section 2 asks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
+from scipy.linalg import block_diag
+
+from ..robot import DEFAULT_ROBOT, RobotDescription
+from .state import EstimatedState, SensorReading
+
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Noise models of the filters (the sensors' nominal specs)."""
+
+    flipper_encoder_std: float = 0.004  # rad
+    flipper_accel_std: float = 4.0  # rad/s^2, process noise (robot's flipper acceleration limit)
+    gyro_std: float = 0.01  # rad/s
+    gyro_bias_walk: float = 1e-4  # rad/s per sqrt(s)
+    accel_std: float = 0.3  # m/s^2; inflated while the robot accelerates
+    track_position_std: float = 0.002  # m
+    track_accel_std: float = 1.0  # m/s^2
+
+
+class FlipperEstimator:
+    """Position and velocity of all four flippers from encoder angles: one
+    constant-velocity Kalman filter with state [q0..q3, dq0..dq3]."""
+
+    def __init__(self, dt: float, config: EstimatorConfig) -> None:
+        kf = KalmanFilter(dim_x=8, dim_z=4)
+        kf.F = np.eye(8)
+        kf.F[:4, 4:] = np.eye(4) * dt
+        kf.H = np.hstack([np.eye(4), np.zeros((4, 4))])
+        kf.R = np.eye(4) * config.flipper_encoder_std**2
+        q = Q_discrete_white_noise(dim=2, dt=dt, var=config.flipper_accel_std**2)
+        # Reorder the per-flipper [q, dq] blocks into [q0..q3, dq0..dq3].
+        order = [0, 2, 4, 6, 1, 3, 5, 7]
+        kf.Q = block_diag(q, q, q, q)[np.ix_(order, order)]
+        self.kf = kf
+        self.reset(np.zeros(4))
+
+    def reset(self, position: np.ndarray) -> None:
+        self.kf.x = np.concatenate([np.asarray(position, dtype=float), np.zeros(4)]).reshape(8, 1)
+        self.kf.P = np.diag([1e-4] * 4 + [1e-2] * 4)
+
+    def update(self, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.kf.predict()
+        self.kf.update(np.asarray(position, dtype=float).reshape(4, 1))
+        x = self.kf.x.ravel()
+        return x[:4].copy(), x[4:].copy()
+
+
+def _gravity_in_body(roll: float, pitch: float) -> np.ndarray:
+    """Specific force read by a resting accelerometer (ZYX Euler angles)."""
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    return GRAVITY * np.array([-sp, sr * cp, cr * cp])
+
+
+def _gravity_jacobian(x: np.ndarray) -> np.ndarray:
+    roll, pitch = float(x[0, 0]), float(x[1, 0])
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    h = np.zeros((3, 4))
+    h[0, 1] = -GRAVITY * cp
+    h[1, 0], h[1, 1] = GRAVITY * cr * cp, -GRAVITY * sr * sp
+    h[2, 0], h[2, 1] = -GRAVITY * sr * cp, -GRAVITY * cr * sp
+    return h
+
+
+class AttitudeEstimator:
+    """Roll and pitch from gyro and accelerometer: an EKF with state
+    [roll, pitch, gyro bias x, gyro bias y].  The gyro drives the prediction
+    (Euler-angle kinematics), the accelerometer's gravity direction corrects it;
+    the accelerometer is trusted less while the robot accelerates."""
+
+    def __init__(self, dt: float, config: EstimatorConfig) -> None:
+        self.dt = dt
+        self.config = config
+        ekf = ExtendedKalmanFilter(dim_x=4, dim_z=3)
+        self.ekf = ekf
+        self.reset()
+
+    def reset(self, roll: float = 0.0, pitch: float = 0.0) -> None:
+        ekf = self.ekf
+        ekf.x = np.array([[roll], [pitch], [0.0], [0.0]])
+        ekf.P = np.diag([0.05, 0.05, 1e-4, 1e-4])
+        c = self.config
+        ekf.Q = np.diag([(c.gyro_std * self.dt) ** 2] * 2 + [c.gyro_bias_walk**2 * self.dt] * 2)
+
+    def update(self, gyro: np.ndarray, accel: np.ndarray) -> tuple[float, float, np.ndarray]:
+        ekf, dt = self.ekf, self.dt
+        roll, pitch, bx, by = ekf.x.ravel()
+        wx, wy, wz = float(gyro[0]) - bx, float(gyro[1]) - by, float(gyro[2])
+        cr, sr = math.cos(roll), math.sin(roll)
+        cp = max(math.cos(pitch), 0.05)
+        tp = math.sin(pitch) / cp
+        # Euler-angle rates from body rates (ZYX).
+        droll = wx + sr * tp * wy + cr * tp * wz
+        dpitch = cr * wy - sr * wz
+        ekf.x = np.array([[roll + droll * dt], [pitch + dpitch * dt], [bx], [by]])
+        f = np.eye(4)
+        f[0, 2] = -dt
+        f[0, 3] = -sr * tp * dt
+        f[1, 3] = -cr * dt
+        ekf.F = f
+        ekf.P = f @ ekf.P @ f.T + ekf.Q
+        a = np.asarray(accel, dtype=float)
+        excess = abs(float(np.linalg.norm(a)) - GRAVITY)
+        std = self.config.accel_std * (1.0 + 4.0 * excess)
+        ekf.update(a.reshape(3, 1), _gravity_jacobian, lambda x: _gravity_in_body(x[0, 0], x[1, 0]).reshape(3, 1), R=np.eye(3) * std**2)
+        x = ekf.x.ravel()
+        rate = np.array([float(gyro[0]) - x[2], float(gyro[1]) - x[3], float(gyro[2])])
+        return float(x[0]), float(x[1]), rate
+
+
+class OdometryEstimator:
+    """Belt travel and speed of both tracks from their encoders: one Kalman filter
+    with state [s_left, s_right, v_left, v_right]."""
+
+    def __init__(self, dt: float, config: EstimatorConfig) -> None:
+        kf = KalmanFilter(dim_x=4, dim_z=2)
+        kf.F = np.eye(4)
+        kf.F[:2, 2:] = np.eye(2) * dt
+        kf.H = np.hstack([np.eye(2), np.zeros((2, 2))])
+        kf.R = np.eye(2) * config.track_position_std**2
+        q = Q_discrete_white_noise(dim=2, dt=dt, var=config.track_accel_std**2)
+        order = [0, 2, 1, 3]
+        kf.Q = block_diag(q, q)[np.ix_(order, order)]
+        self.kf = kf
+        self.reset(np.zeros(2))
+
+    def reset(self, position: np.ndarray) -> None:
+        self.kf.x = np.concatenate([np.asarray(position, dtype=float), np.zeros(2)]).reshape(4, 1)
+        self.kf.P = np.diag([1e-6, 1e-6, 1e-2, 1e-2])
+
+    def update(self, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.kf.predict()
+        self.kf.update(np.asarray(position, dtype=float).reshape(2, 1))
+        x = self.kf.x.ravel()
+        return x[:2].copy(), x[2:].copy()
+
+
+class StateEstimator:
+    """All estimators together: SensorReading in, EstimatedState out."""
+
+    def __init__(self, dt: float, robot: RobotDescription = DEFAULT_ROBOT, config: EstimatorConfig | None = None) -> None:
+        self.dt = dt
+        self.robot = robot
+        self.config = config or EstimatorConfig()
+        self.flippers = FlipperEstimator(dt, self.config)
+        self.attitude = AttitudeEstimator(dt, self.config)
+        self.odometry = OdometryEstimator(dt, self.config)
+        self._start_distance = 0.0
+
+    def reset(self, reading: SensorReading) -> EstimatedState:
+        """Initialise from a first reading (robot assumed at rest)."""
+        a = reading.accel
+        roll = math.atan2(a[1], a[2])
+        pitch = math.atan2(-a[0], math.hypot(a[1], a[2]))
+        self.attitude.reset(roll, pitch)
+        self.flippers.reset(reading.flipper_position)
+        self.odometry.reset(reading.track_position)
+        self._start_distance = float(np.mean(reading.track_position))
+        return EstimatedState(
+            roll=roll,
+            pitch=pitch,
+            angular_velocity=np.asarray(reading.gyro, dtype=float).copy(),
+            flipper_position=np.asarray(reading.flipper_position, dtype=float).copy(),
+            flipper_velocity=np.zeros(4),
+            flipper_torque=np.asarray(reading.flipper_torque, dtype=float).copy(),
+        )
+
+    def update(self, reading: SensorReading) -> EstimatedState:
+        roll, pitch, rate = self.attitude.update(reading.gyro, reading.accel)
+        q, dq = self.flippers.update(reading.flipper_position)
+        s, v = self.odometry.update(reading.track_position)
+        return EstimatedState(
+            roll=roll,
+            pitch=pitch,
+            angular_velocity=rate,
+            flipper_position=q,
+            flipper_velocity=dq,
+            flipper_torque=np.asarray(reading.flipper_torque, dtype=float).copy(),
+            forward_speed=float(0.5 * (v[0] + v[1])),
+            yaw_rate_odometry=float((v[1] - v[0]) / self.robot.track_separation),
+            distance=float(0.5 * (s[0] + s[1])) - self._start_distance,
+        )

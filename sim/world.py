@@ -1,0 +1,317 @@
+"""The simulated world: one pybullet client with the robot and a course.
+
+TrackedRobotSim knows physics only: it takes flipper set-points (position,
+velocity, torque limit) and belt speed commands once per physics step, exactly
+what the drives receive on the robot, and reports the true state.  The
+controller-side pipeline (trajectory generation, estimation, observations)
+lives in the environment, or on the other side of a CAN bus.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+
+from ..robot import DEFAULT_ROBOT, FLIPPER_NAMES, RobotDescription
+from ..robot.urdf import DATA_DIR, generate_urdf, urdf_path
+from .config import PhysicsConfig, TractionConfig
+from .terrain import Course
+from .tracks import TractionParams, TrackTraction
+
+TERRAIN_GROUP, ROBOT_GROUP = 1, 2  # collision groups: heightmap rays see the terrain only
+# Gains of pybullet's constraint-based position motor (dimensionless), a stiff
+# CSP loop whose torque is capped by the compliance limit.
+_POSITION_GAINS = [0.4] * 4
+_VELOCITY_GAINS = [1.0] * 4
+
+
+@dataclass
+class DynamicsSample:
+    """Per-episode physical parameters drawn by the randomisation terms."""
+
+    mass_scale: float = 1.0
+    com_offset: tuple[float, float] = (0.0, 0.0)
+    inertia_scale: float = 1.0
+    ground_friction: float = 1.0
+    track_traction: float = 1.0
+    flipper_strength: float = 1.0
+
+
+@dataclass
+class TrueState:
+    position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    orientation: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
+    rpy: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    linear_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))  # world frame
+    angular_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))  # world frame
+    flipper_position: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    flipper_velocity: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    flipper_torque: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    track_velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))  # actual belt speeds
+    track_position: np.ndarray = field(default_factory=lambda: np.zeros(2))  # belt travel
+
+
+class TrackedRobotSim:
+    """pybullet physics of one tracked robot on one course."""
+
+    def __init__(
+        self,
+        robot: RobotDescription = DEFAULT_ROBOT,
+        physics: PhysicsConfig | None = None,
+        traction: TractionConfig | None = None,
+    ) -> None:
+        self.robot = robot
+        self.physics = physics or PhysicsConfig()
+        self.traction_config = traction or TractionConfig()
+        self.dt = 1.0 / self.physics.physics_hz
+        self.client = p.connect(p.DIRECT)
+        c = self.client
+        p.setGravity(0, 0, -self.physics.gravity, physicsClientId=c)
+        p.setTimeStep(self.dt, physicsClientId=c)
+        p.setPhysicsEngineParameter(numSolverIterations=self.physics.solver_iterations, physicsClientId=c)
+        self.robot_id = -1
+        self.terrain_id = -1
+        self.course: Course | None = None
+        self.dynamics = DynamicsSample()
+        self._urdf_dir = Path(tempfile.mkdtemp(prefix="flipperctl_urdf_"))
+        self._load_robot(DynamicsSample())
+        self.time = 0.0
+        self._track_cmd = np.zeros(2)
+        self._track_vel = np.zeros(2)
+        self._track_pos = np.zeros(2)
+        self._prev_lin_vel = self._lin_vel = (0.0, 0.0, 0.0)
+        self._torque_limit = -1.0
+        self._flipper_force = [robot.flipper.max_torque] * 4
+
+    # -- set-up -------------------------------------------------------------
+    def _load_robot(self, dyn: DynamicsSample) -> None:
+        c = self.client
+        if self.robot_id >= 0:
+            p.removeBody(self.robot_id, physicsClientId=c)
+        if dyn.com_offset == (0.0, 0.0):
+            path = urdf_path(self.robot)
+        else:
+            # A centre-of-mass offset needs a different inertial origin in the URDF.
+            path = self._urdf_dir / "robot.urdf"
+            path.write_text(generate_urdf(self.robot, mesh_dir=str(DATA_DIR) + "/", com_offset=dyn.com_offset))
+        self.robot_id = p.loadURDF(str(path), [0, 0, 1.0], physicsClientId=c)
+        rid = self.robot_id
+        names = {p.getJointInfo(rid, j, physicsClientId=c)[12].decode(): j for j in range(p.getNumJoints(rid, physicsClientId=c))}
+        self.track_links = [names["left_track"], names["right_track"]]
+        self.flipper_joints = [names[f"{n}_flipper"] for n in FLIPPER_NAMES]
+        link_side = {self.track_links[0]: 0, self.track_links[1]: 1}
+        for name, j in zip(FLIPPER_NAMES, self.flipper_joints):
+            link_side[j] = 0 if name.endswith("left") else 1
+        self.belt_links = sorted(link_side)
+        for link in [-1] + list(range(p.getNumJoints(rid, physicsClientId=c))):
+            p.setCollisionFilterGroupMask(rid, link, ROBOT_GROUP, TERRAIN_GROUP, physicsClientId=c)
+            p.changeDynamics(rid, link, activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c)
+        # The belts get no engine friction: sim.tracks supplies their tangential forces.
+        for link in self.belt_links:
+            p.changeDynamics(rid, link, lateralFriction=0.0, spinningFriction=0.0, rollingFriction=0.0, physicsClientId=c)
+        p.changeDynamics(rid, -1, lateralFriction=self.traction_config.terrain_friction, physicsClientId=c)
+        # Free the joints from pybullet's default velocity motors before position control.
+        p.setJointMotorControlArray(
+            rid, self.flipper_joints, p.VELOCITY_CONTROL, forces=[0.0] * 4, physicsClientId=c
+        )
+        self._base_masses = {}
+        self._base_inertia = {}
+        for link in [-1] + list(range(p.getNumJoints(rid, physicsClientId=c))):
+            info = p.getDynamicsInfo(rid, link, physicsClientId=c)
+            self._base_masses[link] = info[0]
+            self._base_inertia[link] = info[2]
+        self._loaded_com = dyn.com_offset
+        # pybullet reports the base's centre of mass; the URDF base frame sits this far from it.
+        self._base_inertial_pos = np.asarray(p.getDynamicsInfo(rid, -1, physicsClientId=c)[3])
+        total = sum(self._base_masses.values())
+        self.traction = TrackTraction(c, rid, link_side, total, self.dt)
+
+    def set_course(self, course: Course) -> None:
+        """Replace the terrain with ``course`` (one static compound body)."""
+        c = self.client
+        if self.terrain_id >= 0:
+            p.removeBody(self.terrain_id, physicsClientId=c)
+        boxes = course.boxes
+        kw = dict(
+            shapeTypes=[p.GEOM_BOX] * len(boxes),
+            halfExtents=[b.half_extents for b in boxes],
+            collisionFramePositions=[b.centre for b in boxes],
+            collisionFrameOrientations=[p.getQuaternionFromEuler((0.0, b.pitch, 0.0)) for b in boxes],
+        )
+        col = p.createCollisionShapeArray(physicsClientId=c, **kw)
+        vis = p.createVisualShapeArray(
+            shapeTypes=kw["shapeTypes"],
+            halfExtents=kw["halfExtents"],
+            visualFramePositions=kw["collisionFramePositions"],
+            visualFrameOrientations=kw["collisionFrameOrientations"],
+            rgbaColors=[[0.62, 0.60, 0.55, 1.0]] * len(boxes),
+            physicsClientId=c,
+        )
+        self.terrain_id = p.createMultiBody(0, col, vis, [0, 0, 0], physicsClientId=c)
+        p.setCollisionFilterGroupMask(self.terrain_id, -1, TERRAIN_GROUP, ROBOT_GROUP | TERRAIN_GROUP, physicsClientId=c)
+        # Engine friction is the product of both bodies'; the body's own value carries it.
+        p.changeDynamics(self.terrain_id, -1, lateralFriction=1.0, physicsClientId=c)
+        self.course = course
+
+    def apply_dynamics(self, dyn: DynamicsSample) -> None:
+        """Apply one episode's physical parameters (domain randomisation)."""
+        if dyn.com_offset != self._loaded_com:
+            self._load_robot(dyn)
+        self.dynamics = dyn
+        c, rid = self.client, self.robot_id
+        for link, m in self._base_masses.items():
+            inertia = [v * dyn.inertia_scale * dyn.mass_scale for v in self._base_inertia[link]]
+            p.changeDynamics(rid, link, mass=m * dyn.mass_scale, localInertiaDiagonal=inertia, physicsClientId=c)
+        t = self.traction_config
+        self.traction.total_mass = sum(self._base_masses.values()) * dyn.mass_scale
+        self.traction.set_params(
+            TractionParams(
+                mu_long=t.mu_long * dyn.ground_friction,
+                mu_lat=t.mu_lat * dyn.ground_friction,
+                damping_ratio=t.damping_ratio,
+                bristle_hz=t.bristle_hz,
+                traction_scale=dyn.track_traction,
+            )
+        )
+        p.changeDynamics(rid, -1, lateralFriction=t.terrain_friction * dyn.ground_friction, physicsClientId=c)
+
+    def reset_robot(self, flipper_angles: np.ndarray, x: float = 0.0, yaw: float = 0.0) -> None:
+        """Place the robot at rest on the course at ``x``, flippers at ``flipper_angles``."""
+        c, rid = self.client, self.robot_id
+        z = (self.course.start_z if self.course else 0.0) + self.robot.track.wheel_radius + 0.003
+        com = np.array([x, 0.0, z]) + self._base_inertial_pos  # robot level: no rotation of the offset
+        p.resetBasePositionAndOrientation(rid, com.tolist(), p.getQuaternionFromEuler((0.0, 0.0, yaw)), physicsClientId=c)
+        p.resetBaseVelocity(rid, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        for j, q in zip(self.flipper_joints, flipper_angles):
+            p.resetJointState(rid, j, float(q), 0.0, physicsClientId=c)
+        self.traction.reset()
+        self._track_cmd[:] = 0.0
+        self._track_vel[:] = 0.0
+        self._track_pos[:] = 0.0
+        self._prev_lin_vel = self._lin_vel = (0.0, 0.0, 0.0)
+        self.time = 0.0
+        self._torque_limit = -1.0  # dynamics may have changed: recompute the motor force
+        self.set_flipper_setpoints([float(q) for q in flipper_angles], [0.0] * 4, self.robot.flipper.max_torque)
+        # Let it settle onto the ground with the tracks stopped.
+        for _ in range(int(0.3 / self.dt)):
+            self.step()
+        self.time = 0.0
+        self._track_pos[:] = 0.0
+
+    # -- commands (what the drives receive) ---------------------------------
+    def set_flipper_setpoints(self, position, velocity, torque_limit: float) -> None:
+        """Cyclic synchronous position set-points with one torque limit (compliance).
+
+        Called once per physics step, so it takes plain sequences and does no array work.
+        """
+        if torque_limit != self._torque_limit:
+            t = min(max(float(torque_limit), 0.0), self.robot.flipper.max_torque)
+            self._flipper_force = [t * self.dynamics.flipper_strength] * 4
+            self._torque_limit = torque_limit
+        p.setJointMotorControlArray(
+            self.robot_id,
+            self.flipper_joints,
+            p.POSITION_CONTROL,
+            targetPositions=position,
+            targetVelocities=velocity,
+            forces=self._flipper_force,
+            positionGains=_POSITION_GAINS,
+            velocityGains=_VELOCITY_GAINS,
+            physicsClientId=self.client,
+        )
+
+    def set_track_speeds(self, left: float, right: float) -> None:
+        """Belt speed commands (cyclic synchronous velocity), clipped to the robot's limit."""
+        v = self.robot.track.max_speed
+        self._track_cmd[0] = min(max(left, -v), v)
+        self._track_cmd[1] = min(max(right, -v), v)
+
+    # -- stepping -----------------------------------------------------------
+    def step(self) -> None:
+        """One physics step: belt motors, belt traction, engine step."""
+        dt = self.dt
+        dv = self.robot.track.max_acceleration * dt
+        vel, cmd, pos = self._track_vel, self._track_cmd, self._track_pos
+        for k in (0, 1):  # belt motors: acceleration-limited speed tracking
+            vel[k] += min(max(cmd[k] - vel[k], -dv), dv)
+            pos[k] += vel[k] * dt
+        self.traction.set_track_speeds(vel[0], vel[1])
+        self.traction.apply()
+        p.stepSimulation(physicsClientId=self.client)
+        self._prev_lin_vel, self._lin_vel = self._lin_vel, p.getBaseVelocity(self.robot_id, physicsClientId=self.client)[0]
+        self.time += dt
+
+    @property
+    def linear_acceleration(self) -> np.ndarray:
+        """World-frame acceleration of the base over the last physics step."""
+        return (np.asarray(self._lin_vel) - np.asarray(self._prev_lin_vel)) / self.dt
+
+    # -- state --------------------------------------------------------------
+    def true_state(self) -> TrueState:
+        c, rid = self.client, self.robot_id
+        pos, orn = p.getBasePositionAndOrientation(rid, physicsClientId=c)
+        lin, ang = p.getBaseVelocity(rid, physicsClientId=c)
+        js = p.getJointStates(rid, self.flipper_joints, physicsClientId=c)
+        return TrueState(
+            position=np.asarray(pos),
+            orientation=np.asarray(orn),
+            rpy=np.asarray(p.getEulerFromQuaternion(orn)),
+            linear_velocity=np.asarray(lin),
+            angular_velocity=np.asarray(ang),
+            flipper_position=np.array([s[0] for s in js]),
+            flipper_velocity=np.array([s[1] for s in js]),
+            flipper_torque=np.array([s[3] for s in js]),
+            track_velocity=self._track_vel.copy(),
+            track_position=self._track_pos.copy(),
+        )
+
+    def base_frame_position(self) -> np.ndarray:
+        """World position of the URDF base frame (axle height, between the wheel axes)."""
+        pos, orn = p.getBasePositionAndOrientation(self.robot_id, physicsClientId=self.client)
+        rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        return np.asarray(pos) - rot @ self._base_inertial_pos
+
+    def rotation(self) -> np.ndarray:
+        _, orn = p.getBasePositionAndOrientation(self.robot_id, physicsClientId=self.client)
+        return np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+
+    def body_contact_force(self) -> float:
+        """Total normal force on the body box (not belts or flippers) from the terrain, N."""
+        cts = p.getContactPoints(bodyA=self.robot_id, linkIndexA=-1, physicsClientId=self.client)
+        return float(sum(ct[9] for ct in cts))
+
+    def raycast_heights(self, xy_world: np.ndarray, z_from: float, z_to: float) -> np.ndarray:
+        """Terrain height under each (x, y) point, NaN where a ray hit nothing."""
+        n = len(xy_world)
+        frm = np.column_stack([xy_world, np.full(n, z_from)])
+        to = np.column_stack([xy_world, np.full(n, z_to)])
+        hits = p.rayTestBatch(frm.tolist(), to.tolist(), collisionFilterMask=TERRAIN_GROUP, physicsClientId=self.client)
+        out = np.full(n, np.nan)
+        for i, h in enumerate(hits):
+            if h[0] >= 0:
+                out[i] = h[3][2]
+        return out
+
+    def render(self, width: int = 480, height: int = 320) -> np.ndarray:
+        """A chase-camera RGB image (pybullet's CPU renderer)."""
+        c = self.client
+        pos, orn = p.getBasePositionAndOrientation(self.robot_id, physicsClientId=c)
+        yaw = p.getEulerFromQuaternion(orn)[2]
+        target = [pos[0] + 0.3 * math.cos(yaw), pos[1] + 0.3 * math.sin(yaw), pos[2]]
+        view = p.computeViewMatrixFromYawPitchRoll(target, 2.2, math.degrees(yaw) - 60.0, -22.0, 0.0, 2)
+        proj = p.computeProjectionMatrixFOV(55.0, width / height, 0.05, 30.0)
+        _, _, rgb, _, _ = p.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=c)
+        return np.reshape(np.asarray(rgb, dtype=np.uint8), (height, width, 4))[:, :, :3].copy()
+
+    def close(self) -> None:
+        if self.client >= 0:
+            try:
+                p.disconnect(physicsClientId=self.client)
+            except p.error:
+                pass
+            self.client = -1
