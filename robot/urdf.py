@@ -27,14 +27,14 @@ def _box_inertia(m: float, x: float, y: float, z: float) -> tuple[float, float, 
 def _inertial(mass: float, xyz: tuple[float, float, float], diag: tuple[float, float, float]) -> str:
     ixx, iyy, izz = diag
     return (
-        f'    <inertial>\n      <origin xyz="{_v(xyz)}" rpy="0 0 0"/>\n      <mass value="{mass:.6g}"/>\n'
-        f'      <inertia ixx="{ixx:.6g}" ixy="0" ixz="0" iyy="{iyy:.6g}" iyz="0" izz="{izz:.6g}"/>\n'
+        f'    <inertial>\n      <origin xyz="{_v(xyz)}" rpy="0 0 0"/>\n      <mass value="{mass:.9g}"/>\n'
+        f'      <inertia ixx="{ixx:.9g}" ixy="0" ixz="0" iyy="{iyy:.9g}" iyz="0" izz="{izz:.9g}"/>\n'
         "    </inertial>\n"
     )
 
 
 def _v(v: tuple[float, ...]) -> str:
-    return " ".join(f"{c:.6g}" for c in v)
+    return " ".join(f"{c:.9g}" for c in v)
 
 
 def _shape(kind: str, geometry: str, xyz: tuple[float, float, float], rpy=(0.0, 0.0, 0.0), material: str = "") -> str:
@@ -102,7 +102,7 @@ def generate_urdf(
     # that bridges the gaps between the wheels (5 mm shy of the ground on flat
     # floor, so the wheels carry the load but an edge cannot catch between them).
     h = 2.0 * t.wheel_radius
-    wheel = f'<cylinder radius="{t.wheel_radius:.6g}" length="{t.width:.6g}"/>'
+    wheel = f'<cylinder radius="{t.wheel_radius:.9g}" length="{t.width:.9g}"/>'
     n_wheels = t.road_wheels + 2
     wheel_xs = [-t.wheel_x + 2.0 * t.wheel_x * k / (n_wheels - 1) for k in range(n_wheels)]
     for side, sign in (("left", 1.0), ("right", -1.0)):
@@ -142,8 +142,8 @@ def generate_urdf(
             f'    <parent link="base_link"/>\n    <child link="{link}"/>\n'
             f'    <origin xyz="{_v(pivot)}" rpy="{_v((0.0, 0.0, yaw))}"/>\n'
             '    <axis xyz="0 -1 0"/>\n'
-            f'    <limit lower="{f.lower_limit:.6g}" upper="{f.upper_limit:.6g}" '
-            f'effort="{f.max_torque:.6g}" velocity="{f.max_velocity:.6g}"/>\n'
+            f'    <limit lower="{f.lower_limit:.9g}" upper="{f.upper_limit:.9g}" '
+            f'effort="{f.max_torque:.9g}" velocity="{f.max_velocity:.9g}"/>\n'
             '    <dynamics damping="0.5" friction="0.0"/>\n'
             "  </joint>\n"
         )

@@ -108,8 +108,7 @@ class FlipperEnv(gym.Env):
         family = options.get("terrain", cfg.terrain.family)
         course = build_course(family, difficulty, rng, cfg.terrain, self.sample.terrain_scale)
         self.course = course
-        self.world.apply_dynamics(self.sample.dynamics)
-        self.world.set_course(course)
+        self.world.reset_world(course, self.sample.dynamics)
         flippers = rng.uniform(*INITIAL_FLIPPERS, size=4)
         self.world.reset_robot(flippers)
         self.sensors.noise = self.sample.noise

@@ -70,15 +70,12 @@ class TrackedRobotSim:
         self.traction_config = traction or TractionConfig()
         self.dt = 1.0 / self.physics.physics_hz
         self.client = p.connect(p.DIRECT)
-        c = self.client
-        p.setGravity(0, 0, -self.physics.gravity, physicsClientId=c)
-        p.setTimeStep(self.dt, physicsClientId=c)
-        p.setPhysicsEngineParameter(numSolverIterations=self.physics.solver_iterations, physicsClientId=c)
         self.robot_id = -1
         self.terrain_id = -1
         self.course: Course | None = None
         self.dynamics = DynamicsSample()
         self._urdf_dir = Path(tempfile.mkdtemp(prefix="flipperctl_urdf_"))
+        self._new_world()
         self._load_robot(DynamicsSample())
         self.time = 0.0
         self._track_cmd = np.zeros(2)
@@ -89,6 +86,24 @@ class TrackedRobotSim:
         self._flipper_force = [robot.flipper.max_torque] * 4
 
     # -- set-up -------------------------------------------------------------
+    def _new_world(self) -> None:
+        # A fresh engine state: no contact caches or body ids survive from the last
+        # episode, so the same seed replays the same episode exactly.
+        c = self.client
+        p.resetSimulation(physicsClientId=c)
+        p.setGravity(0, 0, -self.physics.gravity, physicsClientId=c)
+        p.setTimeStep(self.dt, physicsClientId=c)
+        p.setPhysicsEngineParameter(numSolverIterations=self.physics.solver_iterations, physicsClientId=c)
+        self.robot_id = -1
+        self.terrain_id = -1
+
+    def reset_world(self, course: Course, dyn: DynamicsSample) -> None:
+        """Rebuild the world: fresh engine, robot with ``dyn`` applied, terrain ``course``."""
+        self._new_world()
+        self._load_robot(dyn)
+        self.set_course(course)
+        self.apply_dynamics(dyn)
+
     def _load_robot(self, dyn: DynamicsSample) -> None:
         c = self.client
         if self.robot_id >= 0:
@@ -149,10 +164,11 @@ class TrackedRobotSim:
             halfExtents=kw["halfExtents"],
             visualFramePositions=kw["collisionFramePositions"],
             visualFrameOrientations=kw["collisionFrameOrientations"],
-            rgbaColors=[[0.62, 0.60, 0.55, 1.0]] * len(boxes),
             physicsClientId=c,
         )
+        # (No rgbaColors above: pybullet 3.2.7 crashes with more than ~128 of them.)
         self.terrain_id = p.createMultiBody(0, col, vis, [0, 0, 0], physicsClientId=c)
+        p.changeVisualShape(self.terrain_id, -1, rgbaColor=[0.62, 0.60, 0.55, 1.0], physicsClientId=c)
         p.setCollisionFilterGroupMask(self.terrain_id, -1, TERRAIN_GROUP, ROBOT_GROUP | TERRAIN_GROUP, physicsClientId=c)
         # Engine friction is the product of both bodies'; the body's own value carries it.
         p.changeDynamics(self.terrain_id, -1, lateralFriction=1.0, physicsClientId=c)
@@ -161,7 +177,7 @@ class TrackedRobotSim:
     def apply_dynamics(self, dyn: DynamicsSample) -> None:
         """Apply one episode's physical parameters (domain randomisation)."""
         if dyn.com_offset != self._loaded_com:
-            self._load_robot(dyn)
+            raise ValueError("a centre-of-mass change needs reset_world(course, dynamics)")
         self.dynamics = dyn
         c, rid = self.client, self.robot_id
         for link, m in self._base_masses.items():

@@ -8,7 +8,7 @@
     <inertial>
       <origin xyz="0 0 0.02" rpy="0 0 0"/>
       <mass value="22"/>
-      <inertia ixx="0.141533" ixy="0" ixz="0" iyy="0.494267" iyz="0" izz="0.563933"/>
+      <inertia ixx="0.141533333" ixy="0" ixz="0" iyy="0.494266667" iyz="0" izz="0.563933333"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0.02" rpy="0 0 0"/>
@@ -24,7 +24,7 @@
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="3.5"/>
-      <inertia ixx="0.0121943" ixy="0" ixz="0" iyy="0.144317" iyz="0" izz="0.137611"/>
+      <inertia ixx="0.0121942917" ixy="0" ixz="0" iyy="0.144316667" iyz="0" izz="0.137610958"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -32,12 +32,12 @@
       <material name="track"/>
     </visual>
     <visual>
-      <origin xyz="0.25 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="0.25 0 0" rpy="1.57079633 0 0"/>
       <geometry><cylinder radius="0.09" length="0.097"/></geometry>
       <material name="track"/>
     </visual>
     <visual>
-      <origin xyz="-0.25 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="-0.25 0 0" rpy="1.57079633 0 0"/>
       <geometry><cylinder radius="0.09" length="0.097"/></geometry>
       <material name="track"/>
     </visual>
@@ -46,23 +46,23 @@
       <geometry><box size="0.5 0.097 0.175"/></geometry>
     </collision>
     <collision>
-      <origin xyz="-0.25 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="-0.25 0 0" rpy="1.57079633 0 0"/>
       <geometry><cylinder radius="0.09" length="0.097"/></geometry>
     </collision>
     <collision>
-      <origin xyz="-0.125 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="-0.125 0 0" rpy="1.57079633 0 0"/>
       <geometry><cylinder radius="0.09" length="0.097"/></geometry>
     </collision>
     <collision>
-      <origin xyz="0 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="0 0 0" rpy="1.57079633 0 0"/>
       <geometry><cylinder radius="0.09" length="0.097"/></geometry>
     </collision>
     <collision>
-      <origin xyz="0.125 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="0.125 0 0" rpy="1.57079633 0 0"/>
       <geometry><cylinder radius="0.09" length="0.097"/></geometry>
     </collision>
     <collision>
-      <origin xyz="0.25 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="0.25 0 0" rpy="1.57079633 0 0"/>
       <geometry><cylinder radius="0.09" length="0.097"/></geometry>
     </collision>
   </link>
@@ -75,7 +75,7 @@
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="3.5"/>
-      <inertia ixx="0.0121943" ixy="0" ixz="0" iyy="0.144317" iyz="0" izz="0.137611"/>
+      <inertia ixx="0.0121942917" ixy="0" ixz="0" iyy="0.144316667" iyz="0" izz="0.137610958"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -83,12 +83,12 @@
       <material name="track"/>
     </visual>
     <visual>
-      <origin xyz="0.25 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="0.25 0 0" rpy="1.57079633 0 0"/>
       <geometry><cylinder radius="0.09" length="0.097"/></geometry>
       <material name="track"/>
     </visual>
     <visual>
-      <origin xyz="-0.25 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="-0.25 0 0" rpy="1.57079633 0 0"/>
       <geometry><cylinder radius="0.09" length="0.097"/></geometry>
       <material name="track"/>
     </visual>
@@ -97,23 +97,23 @@
       <geometry><box size="0.5 0.097 0.175"/></geometry>
     </collision>
     <collision>
-      <origin xyz="-0.25 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="-0.25 0 0" rpy="1.57079633 0 0"/>
       <geometry><cylinder radius="0.09" length="0.097"/></geometry>
     </collision>
     <collision>
-      <origin xyz="-0.125 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="-0.125 0 0" rpy="1.57079633 0 0"/>
       <geometry><cylinder radius="0.09" length="0.097"/></geometry>
     </collision>
     <collision>
-      <origin xyz="0 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="0 0 0" rpy="1.57079633 0 0"/>
       <geometry><cylinder radius="0.09" length="0.097"/></geometry>
     </collision>
     <collision>
-      <origin xyz="0.125 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="0.125 0 0" rpy="1.57079633 0 0"/>
       <geometry><cylinder radius="0.09" length="0.097"/></geometry>
     </collision>
     <collision>
-      <origin xyz="0.25 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="0.25 0 0" rpy="1.57079633 0 0"/>
       <geometry><cylinder radius="0.09" length="0.097"/></geometry>
     </collision>
   </link>
@@ -124,7 +124,7 @@
   </joint>
   <link name="front_left_flipper">
     <inertial>
-      <origin xyz="0.145833 0 0" rpy="0 0 0"/>
+      <origin xyz="0.145833333 0 0" rpy="0 0 0"/>
       <mass value="0.75"/>
       <inertia ixx="0.00105625" ixy="0" ixz="0" iyy="0.00855625" iyz="0" izz="0.0078125"/>
     </inertial>
@@ -143,12 +143,12 @@
     <child link="front_left_flipper"/>
     <origin xyz="0.25 0.277 0" rpy="0 0 0"/>
     <axis xyz="0 -1 0"/>
-    <limit lower="-2.0944" upper="3.05433" effort="80" velocity="0.8"/>
+    <limit lower="-2.0943951" upper="3.05432619" effort="80" velocity="0.8"/>
     <dynamics damping="0.5" friction="0.0"/>
   </joint>
   <link name="front_right_flipper">
     <inertial>
-      <origin xyz="0.145833 0 0" rpy="0 0 0"/>
+      <origin xyz="0.145833333 0 0" rpy="0 0 0"/>
       <mass value="0.75"/>
       <inertia ixx="0.00105625" ixy="0" ixz="0" iyy="0.00855625" iyz="0" izz="0.0078125"/>
     </inertial>
@@ -167,12 +167,12 @@
     <child link="front_right_flipper"/>
     <origin xyz="0.25 -0.277 0" rpy="0 0 0"/>
     <axis xyz="0 -1 0"/>
-    <limit lower="-2.0944" upper="3.05433" effort="80" velocity="0.8"/>
+    <limit lower="-2.0943951" upper="3.05432619" effort="80" velocity="0.8"/>
     <dynamics damping="0.5" friction="0.0"/>
   </joint>
   <link name="rear_left_flipper">
     <inertial>
-      <origin xyz="0.145833 0 0" rpy="0 0 0"/>
+      <origin xyz="0.145833333 0 0" rpy="0 0 0"/>
       <mass value="0.75"/>
       <inertia ixx="0.00105625" ixy="0" ixz="0" iyy="0.00855625" iyz="0" izz="0.0078125"/>
     </inertial>
@@ -189,14 +189,14 @@
   <joint name="rear_left_flipper_joint" type="revolute">
     <parent link="base_link"/>
     <child link="rear_left_flipper"/>
-    <origin xyz="-0.25 0.277 0" rpy="0 0 3.14159"/>
+    <origin xyz="-0.25 0.277 0" rpy="0 0 3.14159265"/>
     <axis xyz="0 -1 0"/>
-    <limit lower="-2.0944" upper="3.05433" effort="80" velocity="0.8"/>
+    <limit lower="-2.0943951" upper="3.05432619" effort="80" velocity="0.8"/>
     <dynamics damping="0.5" friction="0.0"/>
   </joint>
   <link name="rear_right_flipper">
     <inertial>
-      <origin xyz="0.145833 0 0" rpy="0 0 0"/>
+      <origin xyz="0.145833333 0 0" rpy="0 0 0"/>
       <mass value="0.75"/>
       <inertia ixx="0.00105625" ixy="0" ixz="0" iyy="0.00855625" iyz="0" izz="0.0078125"/>
     </inertial>
@@ -213,9 +213,9 @@
   <joint name="rear_right_flipper_joint" type="revolute">
     <parent link="base_link"/>
     <child link="rear_right_flipper"/>
-    <origin xyz="-0.25 -0.277 0" rpy="0 0 3.14159"/>
+    <origin xyz="-0.25 -0.277 0" rpy="0 0 3.14159265"/>
     <axis xyz="0 -1 0"/>
-    <limit lower="-2.0944" upper="3.05433" effort="80" velocity="0.8"/>
+    <limit lower="-2.0943951" upper="3.05432619" effort="80" velocity="0.8"/>
     <dynamics damping="0.5" friction="0.0"/>
   </joint>
 </robot>

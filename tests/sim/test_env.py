@@ -1,0 +1,124 @@
+"""Gymnasium environments: registration, API checks, seeding, observations (issue 2, section 3)."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+
+import flipperctl.sim  # noqa: F401  (registers the ids)
+from flipperctl.sim import all_ids
+from flipperctl.sim.env import FlipperEnv
+
+
+@pytest.mark.parametrize("env_id", all_ids())
+def test_every_registered_id_passes_both_env_checkers(env_id):
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = gym.make(env_id)
+    try:
+        gym_check_env(env.unwrapped, skip_render_check=True)
+        sb3_check_env(env.unwrapped, warn=False)
+        assert env.spec.max_episode_steps == 1200
+    finally:
+        env.close()
+
+
+def _rollout(seed, steps=60, **kw):
+    env = FlipperEnv(**kw)
+    try:
+        obs, info = env.reset(seed=seed)
+        out = [obs]
+        rng = np.random.default_rng(123)
+        for _ in range(steps):
+            obs, r, term, trunc, info = env.step(rng.uniform(-1, 1, 5).astype(np.float32))
+            out.append(obs)
+            out.append(np.array([r, info["x"], info["pitch"]]))
+            if term or trunc:
+                break
+        return out, info
+    finally:
+        env.close()
+
+
+def test_same_seed_reproduces_the_same_episode_exactly():
+    a, ia = _rollout(7, terrain="mixed")
+    b, ib = _rollout(7, terrain="mixed")
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    c, _ = _rollout(8, terrain="mixed")
+    assert any(not np.array_equal(x, y) for x, y in zip(a, c))
+
+
+def test_randomisation_draws_every_term_from_the_env_rng():
+    env = FlipperEnv()
+    try:
+        _, i1 = env.reset(seed=3)
+        _, i2 = env.reset(seed=3)
+        _, i3 = env.reset(seed=4)
+        assert set(i1["randomization"]) == set(env.config.randomization.terms)
+        assert i1["randomization"] == i2["randomization"]
+        assert i1["randomization"] != i3["randomization"]
+    finally:
+        env.close()
+
+
+def test_randomisation_off_gives_nominal_values():
+    env = FlipperEnv(randomize=False)
+    try:
+        _, info = env.reset(seed=1)
+        assert info["randomization"] == {}
+        assert env.sample.dynamics.mass_scale == 1.0 and env.sample.latency == 0.0
+    finally:
+        env.close()
+
+
+def test_heightmap_sees_a_step_ahead_and_blind_option_drops_it():
+    env = FlipperEnv(terrain="step_up", difficulty=1.0, randomize=False)
+    blind = FlipperEnv(terrain="step_up", blind=True)
+    try:
+        obs, info = env.reset(seed=0)
+        while info.get("x", 0.0) < 0.8:  # drive up to the step (it starts at x = 1.8 m)
+            obs, _, _, _, info = env.step(np.zeros(5, dtype=np.float32))
+        hm = obs[env.builder.slices["heightmap"]].reshape(env.builder.heightmap.shape)
+        # The robot's base origin is at axle height (0.09 m): the floor reads about -0.09,
+        # the 0.5 m step, now within the map's front rows, reads about +0.41.
+        assert abs(np.median(hm[:8]) + 0.09) < 0.05
+        assert np.median(hm[-2:]) > 0.3
+        assert "heightmap" not in blind.builder.slices
+        assert blind.observation_space.shape[0] == env.observation_space.shape[0] - hm.size
+    finally:
+        env.close()
+        blind.close()
+
+
+def test_nan_action_is_held_like_on_the_robot():
+    env = FlipperEnv(randomize=False)
+    try:
+        env.reset(seed=0)
+        env.step(np.full(5, 0.5, dtype=np.float32))
+        _, _, _, _, info = env.step(np.full(5, np.nan, dtype=np.float32))
+        assert info["invalid_action"]
+        np.testing.assert_allclose(env.trajectory.target, env.mapping.to_command(np.full(5, 0.5)).targets)
+    finally:
+        env.close()
+
+
+def test_render_and_episode_recorder_write_an_mp4(tmp_path):
+    import cv2
+
+    from flipperctl.sim.recorder import EpisodeRecorder
+
+    env = EpisodeRecorder(FlipperEnv(terrain="flat", render_mode="rgb_array"), tmp_path, frame_skip=5)
+    try:
+        env.reset(seed=0)
+        frame = env.render()
+        assert frame.ndim == 3 and frame.shape[2] == 3 and frame.std() > 5
+        for _ in range(20):
+            env.step(np.zeros(5, dtype=np.float32))
+    finally:
+        env.close()
+    assert env.written and env.written[0].stat().st_size > 1000
+    cap = cv2.VideoCapture(str(env.written[0]))
+    assert cap.isOpened() and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) >= 4
+    cap.release()

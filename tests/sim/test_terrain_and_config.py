@@ -1,0 +1,61 @@
+"""Terrain generators and config validation (issue 2, sections 3 and 5)."""
+
+import numpy as np
+import pytest
+
+from flipperctl.sim.config import TERRAIN_FAMILIES, ConfigError, EnvConfig
+from flipperctl.sim.env import FlipperEnv
+from flipperctl.sim.terrain import GENERATORS, build_course
+
+
+@pytest.mark.parametrize("family", TERRAIN_FAMILIES)
+def test_every_family_builds_at_every_difficulty(family):
+    for d in (0.0, 0.5, 1.0):
+        c = build_course(family, d, np.random.default_rng(0))
+        assert c.boxes and c.goal_x > 1.0
+        assert all(h > 0 for b in c.boxes for h in b.half_extents)
+        assert c.segments and all(s.family in GENERATORS for s in c.segments)
+
+
+def test_difficulty_scales_obstacles_to_the_required_maxima():
+    rng = np.random.default_rng(0)
+    hard_step = build_course("step_up", 1.0, rng).segments[0].params["height"]
+    easy_step = build_course("step_up", 0.0, rng).segments[0].params["height"]
+    assert hard_step >= 0.45 and easy_step < 0.1
+    assert build_course("step_down", 1.0, rng).segments[0].params["height"] >= 0.45
+    assert build_course("stairs_up", 1.0, rng).segments[0].params["angle_deg"] >= 40.0 - 1e-9
+    assert build_course("stairs_down", 1.0, rng).segments[0].params["angle_deg"] >= 40.0 - 1e-9
+
+
+def test_mixed_course_chains_several_families():
+    c = build_course("mixed", 0.5, np.random.default_rng(1))
+    assert len(c.segments) == EnvConfig().terrain.mixed_segments
+    xs = [(s.x_start, s.x_end) for s in c.segments]
+    assert all(a[1] <= b[0] for a, b in zip(xs, xs[1:]))
+
+
+@pytest.mark.parametrize(
+    "data, words",
+    [
+        ({"robot": {"body": {"mass": -3.0}}}, ["robot.body.mass", "> 0"]),
+        ({"terrain": {"family": "moon"}}, ["terrain.family", "stairs_up"]),
+        ({"terrain": {"difficulty": [0.2, 1.5]}}, ["terrain.difficulty", "<= 1.0"]),
+        ({"randomization": {"terms": {"gravity_flip": [0, 1]}}}, ["gravity_flip", "allowed", "latency"]),
+        ({"physics": {"control_hz": 30}}, ["physics_hz", "multiple"]),
+        ({"bogus": 1}, ["bogus", "allowed", "terrain"]),
+    ],
+)
+def test_bad_config_names_the_field_and_the_allowed_values(data, words):
+    with pytest.raises(ConfigError) as e:
+        EnvConfig.from_dict(data)
+    for w in words:
+        assert w in str(e.value)
+
+
+def test_bad_env_arguments_are_rejected_with_the_field_named():
+    with pytest.raises(ConfigError, match="terrain.family"):
+        FlipperEnv(terrain="lava")
+    with pytest.raises(ConfigError, match="difficulty"):
+        FlipperEnv(difficulty=2.0)
+    with pytest.raises(ConfigError, match="difficulty"):
+        build_course("step_up", -0.1, np.random.default_rng(0))
