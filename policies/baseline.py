@@ -1,0 +1,79 @@
+"""A hand-made flipper controller: the reference every learned policy must beat.
+
+It reads the same observation vector as the learned policies (through the
+observation layout, never the simulator): the heightmap ahead and under the
+robot, pitch, and the flipper angles.  Rules, in the spirit of an experienced
+operator:
+
+- flat ground: flippers slightly raised (less turning resistance, ready);
+- a rising edge ahead: front flippers up to meet it (steeper for higher edges),
+  rear flippers down to push and to stop a backward tip;
+- nose up on the climb: front flippers level out once the front is over the edge;
+- a drop ahead or nose down: front flippers down to catch the robot, rear
+  flippers up so they do not lift the tail;
+- full torque when the terrain is not flat, softer on flat ground.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..onboard import ActionMapping, HeightmapSpec, ObservationBuilder
+
+
+class BaselineController:
+    """Observation in, action in [-1, 1]^5 out (callable like a policy)."""
+
+    blind = False
+
+    def __init__(self, builder: ObservationBuilder, mapping: ActionMapping, control_hz: float = 20.0) -> None:
+        if builder.heightmap is None:
+            raise ValueError("the baseline controller needs the heightmap (a non-blind observation)")
+        self.builder = builder
+        self.mapping = mapping
+        self.control_hz = control_hz
+        spec: HeightmapSpec = builder.heightmap
+        gx, gy = spec.cell_centres()
+        self._x = gx[:, 0]  # forward position of each heightmap row
+        across = np.abs(gy[0]) <= 0.35  # columns under the robot's tracks and flippers
+        self._cols = np.flatnonzero(across)
+        self._under = (self._x >= -0.35) & (self._x <= 0.35)
+        self._ahead = (self._x > 0.35) & (self._x <= 0.75)
+        self._shape = spec.shape
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        s = self.builder.slices
+        pitch = float(obs[s["roll_pitch"]][1])  # > 0 is nose down (ZYX Euler angles)
+        hm = obs[s["heightmap"]].reshape(self._shape)[:, self._cols]
+        profile = np.median(hm, axis=1)  # height along the heading
+        ground = float(np.median(profile[self._under]))
+        # Heights ahead relative to the line the body already climbs (or descends):
+        # on a flight of stairs the robot aligned with the slope sees no edge.
+        line = ground - math.tan(pitch) * self._x[self._ahead]
+        ahead = profile[self._ahead] - line
+        rise = float(ahead.max())
+        drop = float(-ahead.min())
+
+        front, rear, stiff = math.radians(15.0), math.radians(10.0), 0.0
+        if rise > 0.04:
+            # Meet the edge: the higher it is, the steeper the front flippers.
+            front = math.radians(min(55.0, 25.0 + 60.0 * rise))
+            stiff = 1.0
+        elif drop > 0.04:
+            front = math.radians(-45.0)
+            rear = math.radians(30.0)
+            stiff = 1.0
+        if pitch < math.radians(-10.0):  # nose up: climbing
+            if rise < 0.04:
+                front = math.radians(5.0)  # the front is over the edge: reach forward and grip
+            rear = math.radians(-10.0)  # push, and prop the robot against a backward tip
+            stiff = 1.0
+        elif pitch > math.radians(12.0):  # nose down: descending
+            front = math.radians(-40.0)
+            rear = math.radians(35.0)
+            stiff = 1.0
+        f = self.mapping.robot.flipper
+        torque = f.min_torque + (f.max_torque - f.min_torque) * (0.5 + 0.5 * stiff)
+        return self.mapping.to_action(np.array([front, front, rear, rear]), torque)

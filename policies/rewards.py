@@ -1,0 +1,147 @@
+"""Reward shaping: named, weighted terms, each a small function of the env's info.
+
+Presets (``RewardConfig.preset``):
+
+- ``sparse``: goal reached, tipped over, stuck.
+- ``dense``: sparse plus forward progress, pitch and roll, their rates,
+  body-terrain collisions, flipper effort and flipper torque.
+- ``shaped``: sparse plus potential-based shaping F = gamma * Phi(s') - Phi(s)
+  with Phi(s) = -(distance to the goal), which leaves the optimal policy
+  unchanged (Ng, Harada, Russell 1999) when gamma is the algorithm's gamma.
+- ``custom``: only the weights given.
+
+Weights given with a preset override the preset's.  Zero-weight terms drop
+out.  Every term's weighted value is reported in ``info["reward_terms"]``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+
+TermFn = Callable[[dict], float]
+
+
+def goal(info: dict) -> float:
+    return 1.0 if info["goal_reached"] else 0.0
+
+
+def tipped(info: dict) -> float:
+    return 1.0 if info["tipped"] else 0.0
+
+
+def stuck(info: dict) -> float:
+    return 1.0 if info["stuck"] else 0.0
+
+
+def progress(info: dict) -> float:
+    return info["progress"]  # m moved along the course this step
+
+
+def pitch_roll(info: dict) -> float:
+    return info["pitch"] ** 2 + info["roll"] ** 2
+
+
+def pitch_roll_rate(info: dict) -> float:
+    return info["pitch_rate"] ** 2 + info["roll_rate"] ** 2
+
+
+def body_collision(info: dict) -> float:
+    return 1.0 if info["body_collision"] else 0.0
+
+
+def flipper_effort(info: dict) -> float:
+    return info["flipper_effort"]
+
+
+def flipper_torque(info: dict) -> float:
+    return info["flipper_torque"]
+
+
+TERMS: dict[str, TermFn] = {
+    "goal": goal,
+    "tipped": tipped,
+    "stuck": stuck,
+    "progress": progress,
+    "pitch_roll": pitch_roll,
+    "pitch_roll_rate": pitch_roll_rate,
+    "body_collision": body_collision,
+    "flipper_effort": flipper_effort,
+    "flipper_torque": flipper_torque,
+}
+SHAPING = "shaping"  # the potential-based term, computed by the wrapper
+
+_SPARSE = {"goal": 10.0, "tipped": -10.0, "stuck": -5.0}
+PRESETS: dict[str, dict[str, float]] = {
+    "sparse": dict(_SPARSE),
+    "dense": {
+        **_SPARSE,
+        "progress": 10.0,
+        "pitch_roll": -0.5,
+        "pitch_roll_rate": -0.02,
+        "body_collision": -0.2,
+        "flipper_effort": -0.02,
+        "flipper_torque": -0.05,
+    },
+    "shaped": {**_SPARSE, SHAPING: 10.0},
+    "custom": {},
+}
+
+
+@dataclass
+class RewardConfig:
+    preset: str = "dense"
+    weights: dict[str, float] = field(default_factory=dict)
+    gamma: float = 0.99  # must be the learning algorithm's gamma for the shaping term
+
+    def resolved(self) -> dict[str, float]:
+        if self.preset not in PRESETS:
+            raise ValueError(f"reward preset must be one of {', '.join(PRESETS)}; got {self.preset!r}")
+        w = dict(PRESETS[self.preset])
+        for name, value in self.weights.items():
+            if name not in TERMS and name != SHAPING:
+                raise ValueError(f"unknown reward term {name!r}; allowed: {', '.join(list(TERMS) + [SHAPING])}")
+            w[name] = float(value)
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError(f"reward gamma must be in (0, 1], got {self.gamma}")
+        return {k: v for k, v in w.items() if v != 0.0}
+
+
+def potential(info: dict) -> float:
+    """Phi(s) = -(distance left to the goal), in metres."""
+    return -max(info["goal_x"] - info["x"], 0.0)
+
+
+class RewardWrapper(gym.Wrapper):
+    """Replaces the env's reward with the weighted sum of the configured terms."""
+
+    def __init__(self, env: gym.Env, config: RewardConfig | None = None) -> None:
+        super().__init__(env)
+        self.config = config or RewardConfig()
+        self.weights = self.config.resolved()
+        self.gamma = self.config.gamma
+        self._phi = 0.0
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._phi = potential(info)
+        return obs, info
+
+    def step(self, action):
+        obs, _, terminated, truncated, info = self.env.step(action)
+        terms: dict[str, float] = {}
+        total = 0.0
+        for name, w in self.weights.items():
+            if name == SHAPING:
+                # Phi of a terminal state is 0, so the shaping cannot change which terminal is best.
+                phi_next = 0.0 if terminated else potential(info)
+                value = w * (self.gamma * phi_next - self._phi)
+                self._phi = phi_next
+            else:
+                value = w * TERMS[name](info)
+            terms[name] = value
+            total += value
+        info["reward_terms"] = terms
+        return obs, total, terminated, truncated, info

@@ -1,0 +1,224 @@
+"""Training with stable-baselines3 (A2C, TD3) on the simulator's environments.
+
+Hyperparameters live in versioned TOML files (policies/configs/); the
+rl-baselines3-zoo pybullet settings are the starting point.  A run directory
+holds everything needed to continue or reproduce it:
+
+    run.json              the exact command-line arguments, config and versions
+    checkpoints/          model (+ replay buffer, + normalisation) every N steps
+    tb/                   TensorBoard logs (losses, episode stats, reward terms, evaluations)
+    evaluations.json      periodic evaluation on held-out seeds
+    final_model.zip, final_vecnormalize.pkl
+    learning_curve.png
+
+``resume=True`` continues from the newest checkpoint of the run directory after
+the process was killed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import re
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from .rewards import RewardConfig, RewardWrapper
+
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+ALGOS = ("a2c", "td3")
+
+
+@dataclass
+class TrainConfig:
+    algo: str
+    env: str = "Flipper-Mixed-v0"
+    reward: str = "dense"
+    n_envs: int = 2
+    vec_env: str = "subproc"  # or "dummy" (one process)
+    normalize_obs: bool = True
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    eval_every: int = 25_000
+    eval_episodes: int = 10
+    eval_seed: int = 10_000  # held-out: training episodes are seeded from the run seed
+    checkpoint_every: int = 25_000
+    max_minutes: float | None = None
+
+    @classmethod
+    def load(cls, path: str | Path) -> "TrainConfig":
+        path = Path(path)
+        if not path.exists():
+            candidate = CONFIG_DIR / f"{path}.toml"
+            if not candidate.exists():
+                raise FileNotFoundError(f"no config file {path} (nor {candidate})")
+            path = candidate
+        data = tomllib.loads(path.read_text())
+        allowed = set(cls.__dataclass_fields__)
+        unknown = set(data) - allowed
+        if unknown:
+            raise ValueError(f"{path}: unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}")
+        cfg = cls(**data)
+        cfg.validate()
+        return cfg
+
+    def validate(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {', '.join(ALGOS)}; got {self.algo!r}")
+        if self.vec_env not in ("subproc", "dummy"):
+            raise ValueError(f"vec_env must be 'subproc' or 'dummy'; got {self.vec_env!r}")
+        if self.n_envs < 1:
+            raise ValueError(f"n_envs must be >= 1; got {self.n_envs}")
+
+
+def _schedule(value: Any) -> Any:
+    """'lin_0.001' -> a linear schedule from 0.001 to 0 (the zoo's notation)."""
+    if isinstance(value, str) and value.startswith("lin_"):
+        start = float(value[4:])
+        return lambda progress_remaining: progress_remaining * start
+    return value
+
+
+def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwargs: dict, monitor_dir: str | None = None):
+    """A picklable factory for one training environment."""
+
+    def _init() -> gym.Env:
+        import flipperctl.sim  # noqa: F401  (registers the ids in the worker process)
+        from stable_baselines3.common.monitor import Monitor
+
+        env = gym.make(env_id, **env_kwargs)
+        env = RewardWrapper(env, reward)
+        env = Monitor(env, filename=None if monitor_dir is None else os.path.join(monitor_dir, str(rank)), info_keywords=("is_success",))
+        env.reset(seed=seed + rank)
+        env.action_space.seed(seed + rank)
+        return env
+
+    return _init
+
+
+def _latest_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
+    best = None
+    for f in (run_dir / "checkpoints").glob("model_*_steps.zip"):
+        m = re.match(r"model_(\d+)_steps\.zip", f.name)
+        if m and (best is None or int(m.group(1)) > best[1]):
+            best = (f, int(m.group(1)))
+    return best
+
+
+def train(
+    config: TrainConfig,
+    out_dir: str | Path,
+    seed: int = 0,
+    timesteps: int = 100_000,
+    resume: bool = False,
+    reward: str | None = None,
+    env_id: str | None = None,
+    progress_bar: bool = True,
+    command: list[str] | None = None,
+) -> dict:
+    """Train (or continue) one run; returns a summary dict."""
+    import torch
+    from stable_baselines3 import A2C, TD3
+    from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.utils import set_random_seed
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
+    from .callbacks import HeldOutEvalCallback, RewardTermLogger, TimeLimitCallback, VecCheckpointCallback
+
+    torch.set_num_threads(1)  # two cores: env workers and the learner share them
+    config.validate()
+    env_id = env_id or config.env
+    reward_name = reward or config.reward
+    out = Path(out_dir)
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    algo_cls = {"a2c": A2C, "td3": TD3}[config.algo]
+    hp = {k: _schedule(v) for k, v in config.hyperparams.items()}
+    gamma = float(hp.get("gamma", 0.99))
+    reward_cfg = RewardConfig(preset=reward_name, gamma=gamma)
+    reward_cfg.resolved()  # validate early
+
+    set_random_seed(seed)
+    fns = [make_env_fn(env_id, seed * 1000, i, reward_cfg, config.env_kwargs) for i in range(config.n_envs)]
+    venv = SubprocVecEnv(fns, start_method="spawn") if config.vec_env == "subproc" and config.n_envs > 1 else DummyVecEnv(fns)
+    latest = _latest_checkpoint(out) if resume else None
+    if resume and latest is None:
+        print(f"no checkpoint in {out / 'checkpoints'}: starting a new run")
+    if config.normalize_obs:
+        if latest is not None and (out / "checkpoints" / f"vecnormalize_{latest[1]}_steps.pkl").exists():
+            venv = VecNormalize.load(str(out / "checkpoints" / f"vecnormalize_{latest[1]}_steps.pkl"), venv)
+            venv.training = True
+        else:
+            venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0, gamma=gamma)
+
+    if "action_noise_sigma" in hp:
+        sigma = float(hp.pop("action_noise_sigma"))
+        hp["action_noise"] = NormalActionNoise(np.zeros(5), sigma * np.ones(5))
+    policy_kwargs = hp.pop("policy_kwargs", {})
+    if latest is not None:
+        model = algo_cls.load(str(latest[0]), env=venv, device="cpu", tensorboard_log=str(out / "tb"))
+        rb = out / "checkpoints" / f"replay_buffer_{latest[1]}_steps.pkl"
+        if config.algo == "td3" and rb.exists():
+            model.load_replay_buffer(str(rb))
+        done = model.num_timesteps
+        print(f"resuming from {latest[0].name} at {done} steps")
+    else:
+        model = algo_cls(
+            "MlpPolicy", venv, seed=seed, device="cpu", verbose=0, tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **hp
+        )
+        done = 0
+    meta = {
+        "command": command,
+        "algo": config.algo,
+        "env": env_id,
+        "reward": reward_name,
+        "gamma": gamma,
+        "seed": seed,
+        "timesteps": timesteps,
+        "config": {k: (v if not callable(v) else str(v)) for k, v in config.__dict__.items()},
+        "versions": _versions(),
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
+    }
+    (out / "run.json").write_text(json.dumps(meta, indent=2, default=str))
+
+    callbacks = [
+        VecCheckpointCallback(config.checkpoint_every, out / "checkpoints", save_replay_buffer=config.algo == "td3"),
+        HeldOutEvalCallback(env_id, config.env_kwargs, config.eval_every, config.eval_episodes, config.eval_seed, out / "evaluations.json"),
+        RewardTermLogger(),
+    ]
+    if config.max_minutes:
+        callbacks.append(TimeLimitCallback(config.max_minutes * 60.0))
+    t0 = time.time()
+    remaining = max(0, timesteps - done)
+    model.learn(remaining, callback=callbacks, reset_num_timesteps=latest is None, progress_bar=progress_bar, tb_log_name=config.algo)
+    wall = time.time() - t0
+    model.save(str(out / "final_model.zip"))
+    if isinstance(venv, VecNormalize):
+        venv.save(str(out / "final_vecnormalize.pkl"))
+    venv.close()
+    summary = {"timesteps": int(model.num_timesteps), "wall_seconds": round(wall, 1), "run_dir": str(out)}
+    meta.update(summary)
+    (out / "run.json").write_text(json.dumps(meta, indent=2, default=str))
+    from .plots import plot_learning_curve
+
+    if (out / "evaluations.json").exists():
+        plot_learning_curve(out / "evaluations.json", out / "learning_curve.png", title=f"{config.algo.upper()} {env_id} ({reward_name}, seed {seed})")
+    return summary
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {}
+    for pkg in ("stable-baselines3", "torch", "gymnasium", "pybullet", "numpy"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = None
+    return out
