@@ -1,19 +1,42 @@
-"""Evaluation: episodes on seeded terrains, per-episode records and summaries."""
+"""Evaluation: seeded episodes from a suite file, per-episode records, summaries,
+a markdown table, plots and (on request) videos.
+
+A suite is a TOML file naming terrains, difficulty ranges, randomisation
+overrides and seeds; ``nominal``, ``hard`` and ``shifted`` ship in
+policies/suites/, and a user can write their own in the same form::
+
+    name = "mine"
+    seed = 50000          # first seed; entry k, episode i uses seed + 1000 k + i
+    episodes = 10         # per entry, unless the entry says otherwise
+    [[entry]]
+    terrain = "stairs_up"
+    difficulty = [0.3, 0.6]
+    [entry.config.randomization.terms]   # any EnvConfig overrides
+    mass = [1.2, 1.2]
+"""
 
 from __future__ import annotations
 
+import json
+import tomllib
+from collections import defaultdict
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 
 Policy = Callable[[np.ndarray], np.ndarray]
+SUITE_DIR = Path(__file__).resolve().parent / "suites"
+SHIPPED_DIR = Path(__file__).resolve().parent / "shipped"
+SHIPPED = {"shipped-td3": "td3_mixed", "shipped-a2c": "a2c_mixed", "shipped": "td3_mixed"}
 
 
 def run_episode(env, policy: Policy, seed: int, options: dict | None = None, max_steps: int | None = None, trace: bool = False) -> dict:
     """One episode; returns its record (and the per-step trace when asked)."""
     obs, info = env.reset(seed=seed, options=options)
     start_x, goal_x = info["x"], info["goal_x"]
-    u = env.unwrapped
     limit = max_steps or (env.spec.max_episode_steps if env.spec and env.spec.max_episode_steps else 1200)
     ret, max_pitch, max_roll, rates, energy, collisions = 0.0, 0.0, 0.0, [], 0.0, 0
     steps, last = 0, info
@@ -63,5 +86,208 @@ def run_episode(env, policy: Policy, seed: int, options: dict | None = None, max
     }
     if trace:
         rec["trace"] = rows
-    del u
     return rec
+
+
+# -- policies by name -----------------------------------------------------------
+def resolve_policy(spec: str, env) -> Policy:
+    """'baseline', 'shipped-td3', 'shipped-a2c' or a path to an exported policy."""
+    u = env.unwrapped
+    if spec == "baseline":
+        from .baseline import BaselineController
+
+        return BaselineController(u.builder, u.mapping, u.config.physics.control_hz)
+    from .runtime import load_policy
+
+    path = SHIPPED_DIR / SHIPPED[spec] if spec in SHIPPED else Path(spec)
+    pol = load_policy(path, u.robot)
+    if pol.obs_size != u.builder.size:
+        raise ValueError(f"policy {spec} expects {pol.obs_size} observations, the environment gives {u.builder.size} (blind mismatch?)")
+    return pol
+
+
+def make_eval_env(terrain: str, difficulty, config: dict | None = None, blind: bool = False, render: bool = False):
+    from ..sim.env import FlipperEnv
+    from ..sim.registration import MAX_EPISODE_STEPS
+
+    env = FlipperEnv(config=config or {}, terrain=terrain, difficulty=tuple(difficulty), blind=blind, render_mode="rgb_array" if render else None)
+    return gym.wrappers.TimeLimit(env, MAX_EPISODE_STEPS)
+
+
+# -- suites ---------------------------------------------------------------------
+def load_suite(name_or_path: str) -> dict:
+    p = Path(name_or_path)
+    if not p.exists():
+        p = SUITE_DIR / f"{name_or_path}.toml"
+    if not p.exists():
+        shipped = ", ".join(sorted(f.stem for f in SUITE_DIR.glob("*.toml")))
+        raise FileNotFoundError(f"no suite {name_or_path!r}: give a TOML file or one of {shipped}")
+    suite = tomllib.loads(p.read_text())
+    if not suite.get("entry"):
+        raise ValueError(f"{p}: a suite needs at least one [[entry]]")
+    for k, e in enumerate(suite["entry"]):
+        if "terrain" not in e:
+            raise ValueError(f"{p}: entry {k} has no terrain")
+        e.setdefault("difficulty", [0.0, 1.0])
+        e.setdefault("config", {})
+    suite.setdefault("name", p.stem)
+    suite.setdefault("seed", 0)
+    suite.setdefault("episodes", 10)
+    return suite
+
+
+def _run_entry(args) -> list[dict]:
+    policy_spec, entry, seeds, video_dir, video_set = args
+    import flipperctl.sim  # noqa: F401
+
+    env = make_eval_env(entry["terrain"], entry["difficulty"], entry.get("config"), render=bool(video_set))
+    try:
+        policy = resolve_policy(policy_spec, env)
+        out = []
+        for idx, seed in seeds:
+            record_video = idx in video_set
+            rec = run_episode(env, policy, seed, trace=True)
+            rec["episode"] = idx
+            rec["entry"] = entry["terrain"]
+            if record_video:
+                from ..sim.recorder import write_mp4
+
+                frames = _replay_frames(env, policy, seed)
+                rec["video"] = str(write_mp4(frames, Path(video_dir) / f"episode_{idx}.mp4", env.metadata["render_fps"] / 2))
+            out.append(rec)
+        return out
+    finally:
+        env.close()
+
+
+def _replay_frames(env, policy, seed) -> list[np.ndarray]:
+    obs, _ = env.reset(seed=seed)
+    frames = [env.render()]
+    done, k = False, 0
+    while not done:
+        obs, _, term, trunc, _ = env.step(policy(obs))
+        k += 1
+        done = term or trunc
+        if k % 2 == 0 or done:
+            frames.append(env.render())
+    return frames
+
+
+def evaluate(policy_spec: str, suite: dict, episodes: int | None = None, seed: int | None = None, workers: int = 1, video: set[int] | None = None, video_dir: str | Path = ".") -> dict:
+    """Run a suite; returns {"suite", "policy", "episodes": [...], "summary": {...}}."""
+    video = video or set()
+    base = suite["seed"] if seed is None else seed
+    jobs = []
+    idx = 0
+    for k, entry in enumerate(suite["entry"]):
+        n = episodes or entry.get("episodes", suite["episodes"])
+        seeds = []
+        for i in range(n):
+            seeds.append((idx, base + 1000 * k + i))
+            idx += 1
+        # Split entries into chunks so that workers share the load.
+        chunk = max(1, -(-n // max(1, workers)))
+        for j in range(0, n, chunk):
+            part = seeds[j : j + chunk]
+            jobs.append((policy_spec, entry, part, str(video_dir), {i for i, _ in part} & video))
+    records: list[dict] = []
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for recs in pool.map(_run_entry, jobs):
+                records.extend(recs)
+    else:
+        for j in jobs:
+            records.extend(_run_entry(j))
+    records.sort(key=lambda r: r["episode"])
+    return {"suite": suite["name"], "policy": policy_spec, "episodes": records, "summary": summarize(records)}
+
+
+def _stats(recs: list[dict]) -> dict:
+    n = len(recs)
+    times = [r["time_to_goal"] for r in recs if r["time_to_goal"] is not None]
+    return {
+        "episodes": n,
+        "success_rate": float(np.mean([r["success"] for r in recs])) if n else 0.0,
+        "mean_time_to_goal": float(np.mean(times)) if times else None,
+        "mean_max_abs_pitch_deg": float(np.degrees(np.mean([r["max_abs_pitch"] for r in recs]))) if n else 0.0,
+        "mean_max_abs_roll_deg": float(np.degrees(np.mean([r["max_abs_roll"] for r in recs]))) if n else 0.0,
+        "mean_rms_pitch_rate": float(np.mean([r["rms_pitch_rate"] for r in recs])) if n else 0.0,
+        "mean_flipper_energy": float(np.mean([r["flipper_energy"] for r in recs])) if n else 0.0,
+        "tip_overs": int(sum(r["tipped"] for r in recs)),
+        "stuck": int(sum(r["stuck"] for r in recs)),
+        "mean_body_collision_steps": float(np.mean([r["body_collision_steps"] for r in recs])) if n else 0.0,
+    }
+
+
+def summarize(records: list[dict]) -> dict:
+    by_entry = defaultdict(list)
+    by_family = defaultdict(list)
+    by_bin = defaultdict(list)
+    for r in records:
+        by_entry[r["entry"]].append(r)
+        for fam in r["terrain"].split("+"):
+            by_family[fam].append(r)
+        by_bin[f"{min(int(r['difficulty'] * 5), 4) * 0.2:.1f}"].append(r)
+    out = _stats(records)
+    out["by_entry"] = {k: _stats(v) for k, v in by_entry.items()}
+    out["by_family"] = {k: _stats(v) for k, v in sorted(by_family.items())}
+    out["by_difficulty"] = {k: _stats(v) for k, v in sorted(by_bin.items())}
+    return out
+
+
+def markdown_table(result: dict) -> str:
+    s = result["summary"]
+    lines = [
+        f"Suite `{result['suite']}`, policy `{result['policy']}`: success {100 * s['success_rate']:.0f}% over {s['episodes']} episodes.",
+        "",
+        "| entry | episodes | success | time to goal (s) | max pitch (deg) | max roll (deg) | RMS pitch rate (rad/s) | flipper energy (J) | tip-overs | body collision steps |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, st in list(s["by_entry"].items()) + [("all", s)]:
+        t = f"{st['mean_time_to_goal']:.1f}" if st["mean_time_to_goal"] is not None else "-"
+        lines.append(
+            f"| {name} | {st['episodes']} | {100 * st['success_rate']:.0f}% | {t} | {st['mean_max_abs_pitch_deg']:.1f} | "
+            f"{st['mean_max_abs_roll_deg']:.1f} | {st['mean_rms_pitch_rate']:.3f} | {st['mean_flipper_energy']:.1f} | {st['tip_overs']} | "
+            f"{st['mean_body_collision_steps']:.1f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main_eval(args) -> int:
+    from .plots import plot_episode_trace, plot_success
+
+    suite = load_suite(args.suite)
+    video = {int(v) for v in args.video.split(",")} if args.video else set()
+    plots = Path(args.plots) if args.plots else None
+    if plots:
+        plots.mkdir(parents=True, exist_ok=True)
+    result = evaluate(args.policy, suite, args.episodes, args.seed, args.workers, video, plots or Path("."))
+    table = markdown_table(result)
+    print(table)
+    if args.json_out:
+        Path(args.json_out).parent.mkdir(parents=True, exist_ok=True)
+        slim = dict(result, episodes=[{k: v for k, v in r.items() if k != "trace"} for r in result["episodes"]])
+        Path(args.json_out).write_text(json.dumps(slim, indent=1))
+    if args.markdown:
+        Path(args.markdown).write_text(table)
+    if plots:
+        plot_success(result, plots / "success_by_terrain.png")
+        first = result["episodes"][0]
+        plot_episode_trace(first, plots / "episode_trace.png")
+    return 0
+
+
+def drive_once(policy_spec: str, terrain: str, difficulty: float, seed: int, video: str | None = None) -> dict:
+    import flipperctl.sim  # noqa: F401
+
+    env = make_eval_env(terrain, (difficulty, difficulty), render=bool(video))
+    try:
+        policy = resolve_policy(policy_spec, env)
+        rec = run_episode(env, policy, seed, trace=True)
+        if video:
+            from ..sim.recorder import write_mp4
+
+            rec["video"] = str(write_mp4(_replay_frames(env, policy, seed), video, env.metadata["render_fps"] / 2))
+        return rec
+    finally:
+        env.close()

@@ -31,3 +31,64 @@ def plot_learning_curve(evaluations: Path | list, out: Path, title: str = "") ->
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_success(result: dict, out: Path) -> Path:
+    """Success by terrain family (bars) and by terrain x difficulty (heat map)."""
+    s = result["summary"]
+    fams = list(s["by_family"])
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4), gridspec_kw={"width_ratios": [1.2, 1]})
+    ax[0].bar(fams, [100 * s["by_family"][f]["success_rate"] for f in fams], color="C0")
+    ax[0].set_ylabel("success (%)")
+    ax[0].set_ylim(0, 105)
+    ax[0].tick_params(axis="x", rotation=40)
+    ax[0].set_title(f"{result['policy']} on {result['suite']}: success by terrain")
+    bins = [0.0, 0.2, 0.4, 0.6, 0.8]
+    counts = np.zeros((len(fams), len(bins)))
+    wins = np.zeros_like(counts)
+    for r in result["episodes"]:
+        b = min(int(r["difficulty"] * 5), 4)
+        for fam in r["terrain"].split("+"):
+            i = fams.index(fam)
+            counts[i, b] += 1
+            wins[i, b] += r["success"]
+    with np.errstate(invalid="ignore"):
+        grid = np.where(counts > 0, 100 * wins / np.maximum(counts, 1), np.nan)
+    im = ax[1].imshow(grid, vmin=0, vmax=100, cmap="RdYlGn", aspect="auto")
+    ax[1].set_yticks(range(len(fams)), fams)
+    ax[1].set_xticks(range(len(bins)), [f"{b:.1f}-{b + 0.2:.1f}" for b in bins])
+    ax[1].set_xlabel("difficulty")
+    for i in range(len(fams)):
+        for j in range(len(bins)):
+            if counts[i, j] > 0:
+                ax[1].text(j, i, f"{grid[i, j]:.0f}", ha="center", va="center", fontsize=8)
+    fig.colorbar(im, ax=ax[1], label="success (%)")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return Path(out)
+
+
+def plot_episode_trace(record: dict, out: Path, title: str | None = None) -> Path:
+    """Pitch, roll and the four flipper angles over one episode."""
+    tr = record["trace"]
+    t = [r["t"] for r in tr]
+    fig, ax = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    ax[0].plot(t, np.degrees([r["pitch"] for r in tr]), label="pitch")
+    ax[0].plot(t, np.degrees([r["roll"] for r in tr]), label="roll")
+    ax[0].set_ylabel("deg")
+    ax[0].legend()
+    ax[0].grid(alpha=0.3)
+    fl = np.degrees(np.array([r["flippers"] for r in tr]))
+    for k, name in enumerate(("front left", "front right", "rear left", "rear right")):
+        ax[1].plot(t, fl[:, k], label=name)
+    ax[1].set_ylabel("flipper angle (deg)")
+    ax[1].set_xlabel("time (s)")
+    ax[1].legend(ncol=4, fontsize=8)
+    ax[1].grid(alpha=0.3)
+    ok = "reached the goal" if record["success"] else ("tipped over" if record["tipped"] else "did not reach the goal")
+    fig.suptitle(title or f"{record['terrain']} (difficulty {record['difficulty']:.2f}, seed {record['seed']}): {ok}")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return Path(out)

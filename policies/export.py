@@ -1,0 +1,103 @@
+"""Export a trained stable-baselines3 model to the safe format of policies.runtime.
+
+This is the one place that opens a stable-baselines3 zip (on the training
+machine, from a run you made yourself); the robot only ever loads the export.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..onboard import ActionMapping, ObservationBuilder
+from ..robot import DEFAULT_ROBOT
+from .runtime import META_NAME, WEIGHTS_NAME, metadata_template
+
+
+def _mlp_layers(seq, prefix: str, tensors: dict) -> list[dict]:
+    import torch.nn as nn
+
+    layers = []
+    for i, m in enumerate(seq):
+        if isinstance(m, nn.Linear):
+            w, b = f"{prefix}.{i}.weight", f"{prefix}.{i}.bias"
+            tensors[w] = m.weight.detach().cpu().numpy().astype(np.float32)
+            tensors[b] = m.bias.detach().cpu().numpy().astype(np.float32)
+            layers.append({"type": "linear", "weight": w, "bias": b, "in": m.in_features, "out": m.out_features})
+        elif isinstance(m, nn.ReLU):
+            layers.append({"type": "relu"})
+        elif isinstance(m, nn.Tanh):
+            layers.append({"type": "tanh"})
+        else:
+            raise ValueError(f"cannot export layer {m!r}")
+    return layers
+
+
+def actor_network(model) -> tuple[list[dict], dict]:
+    """The deterministic actor of a TD3 or A2C model as a layer list and tensors."""
+    from stable_baselines3 import A2C, TD3
+
+    tensors: dict[str, np.ndarray] = {}
+    if isinstance(model, TD3):
+        layers = _mlp_layers(model.policy.actor.mu, "actor", tensors)
+    elif isinstance(model, A2C):
+        pol = model.policy
+        layers = _mlp_layers(pol.mlp_extractor.policy_net, "policy_net", tensors)
+        layers += _mlp_layers([pol.action_net], "action_net", tensors)
+        if getattr(pol, "squash_output", False):
+            layers.append({"type": "tanh"})
+    else:
+        raise ValueError(f"cannot export a {type(model).__name__} model")
+    return layers, tensors
+
+
+def export_model(model_path: str | Path, out_dir: str | Path, vecnormalize_path: str | Path | None = None, run_json: str | Path | None = None) -> Path:
+    """Write ``policy.safetensors`` and ``policy.json`` into ``out_dir``."""
+    from safetensors.numpy import save_file
+    from stable_baselines3 import A2C, TD3
+
+    model_path = Path(model_path)
+    run = json.loads(Path(run_json).read_text()) if run_json and Path(run_json).exists() else {}
+    algo = run.get("algo") or ("td3" if "td3" in model_path.name.lower() else None)
+    cls = {"td3": TD3, "a2c": A2C}.get(algo)
+    model = None
+    for c in ([cls] if cls else [TD3, A2C]):
+        try:
+            model = c.load(str(model_path), device="cpu")
+            break
+        except Exception:  # wrong algorithm class for this zip
+            continue
+    if model is None:
+        raise ValueError(f"could not load {model_path} as a TD3 or A2C model")
+    layers, tensors = actor_network(model)
+    obs_size = model.observation_space.shape[0]
+    blind = obs_size < 100
+    from ..sim.config import EnvConfig
+
+    cfg = EnvConfig()
+    builder = ObservationBuilder(DEFAULT_ROBOT, None if blind else cfg.sensors.heightmap, 5)
+    if builder.size != obs_size:
+        raise ValueError(f"model observation size {obs_size} does not match this package's builder ({builder.size})")
+    meta = metadata_template(builder, ActionMapping(DEFAULT_ROBOT).spec, cfg.physics.control_hz, DEFAULT_ROBOT)
+    meta["algo"] = type(model).__name__.lower()
+    meta["network"] = layers
+    if vecnormalize_path:
+        import pickle
+
+        # Our own training run's VecNormalize (written by policies.training on this machine).
+        with open(vecnormalize_path, "rb") as f:
+            vn = pickle.load(f)
+        meta["observation_normalization"] = {
+            "mean": vn.obs_rms.mean.astype(float).tolist(),
+            "var": vn.obs_rms.var.astype(float).tolist(),
+            "epsilon": float(vn.epsilon),
+            "clip": float(vn.clip_obs),
+        }
+    meta["training"] = run
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    save_file(tensors, str(out / WEIGHTS_NAME))
+    (out / META_NAME).write_text(json.dumps(meta, indent=1))
+    return out

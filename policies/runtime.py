@@ -1,0 +1,179 @@
+"""Inference runtime: load an exported policy and compute actions.
+
+Needs numpy and safetensors only: no stable-baselines3, no pybullet, no
+pickle.  An exported policy is two files side by side:
+
+- ``policy.safetensors``: the weights (a format that cannot carry code);
+- ``policy.json``: the metadata: network layout, observation layout and
+  normalisation statistics, action scaling, control rate, the robot
+  description hash and the training config.
+
+The loader refuses anything else (a stable-baselines3 zip, a pickle, a file
+whose metadata does not match this robot or this observation layout) with a
+clear error, without unpickling a byte of it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from ..onboard import ActionMapping, ActionSpec, HeightmapSpec, ObservationBuilder
+from ..robot import DEFAULT_ROBOT, RobotDescription
+
+FORMAT = "flipperctl-policy"
+FORMAT_VERSION = 1
+WEIGHTS_NAME = "policy.safetensors"
+META_NAME = "policy.json"
+_ACTIVATIONS = {
+    "relu": lambda x: np.maximum(x, 0.0),
+    "tanh": np.tanh,
+    "identity": lambda x: x,
+}
+
+
+class PolicyLoadError(ValueError):
+    """The file is not an exported policy this robot may run; the message says why."""
+
+
+def _sniff(path: Path) -> str:
+    """'safetensors', 'zip', 'pickle' or 'other', from the first bytes only."""
+    with open(path, "rb") as f:
+        head = f.read(8)
+        if len(head) == 8:
+            n = int.from_bytes(head, "little")
+            if 2 <= n < 100_000_000:
+                body = f.read(n)
+                if len(body) == n and body[:1] == b"{":
+                    try:
+                        json.loads(body)
+                        return "safetensors"
+                    except ValueError:
+                        pass
+    if head[:2] == b"PK":
+        return "zip"  # stable-baselines3 saves zips whose parts are pickles
+    if head[:1] == b"\x80" or head[:1] in (b"(", b"c", b"}", b"]"):
+        return "pickle"
+    return "other"
+
+
+def _resolve(path: str | Path) -> tuple[Path, Path]:
+    p = Path(path)
+    if p.is_dir():
+        return p / WEIGHTS_NAME, p / META_NAME
+    if p.suffix == ".safetensors":
+        return p, p.with_suffix(".json")
+    if p.suffix == ".json":
+        return p.with_suffix(".safetensors"), p
+    if p.exists():
+        kind = _sniff(p)
+        if kind in ("zip", "pickle"):
+            raise PolicyLoadError(
+                f"{p} is a {kind} file; refusing to load it (unpickling runs code). "
+                "Export the trained model with `flipper export` and load the exported folder."
+            )
+    raise PolicyLoadError(f"{p}: expected an exported policy folder or a .safetensors/.json pair")
+
+
+class ExportedPolicy:
+    """An MLP policy from exported weights; call it with an observation vector."""
+
+    def __init__(self, weights: dict[str, np.ndarray], meta: dict) -> None:
+        self.meta = meta
+        self.layers = []
+        for layer in meta["network"]:
+            if layer["type"] == "linear":
+                w = weights[layer["weight"]].astype(np.float64)
+                b = weights[layer["bias"]].astype(np.float64)
+                self.layers.append(("linear", w, b))
+            elif layer["type"] in _ACTIVATIONS:
+                self.layers.append((layer["type"], None, None))
+            else:
+                raise PolicyLoadError(f"unknown layer type {layer['type']!r} in the metadata")
+        norm = meta.get("observation_normalization")
+        if norm:
+            self.obs_mean = np.asarray(norm["mean"], dtype=np.float64)
+            self.obs_std = np.sqrt(np.asarray(norm["var"], dtype=np.float64) + norm["epsilon"])
+            self.obs_clip = float(norm["clip"])
+        else:
+            self.obs_mean = self.obs_std = None
+            self.obs_clip = np.inf
+        self.action_low = np.asarray(meta["action"]["low"], dtype=np.float64)
+        self.action_high = np.asarray(meta["action"]["high"], dtype=np.float64)
+        self.blind = bool(meta["observation"]["blind"])
+        self.control_hz = float(meta["control_hz"])
+        self.obs_size = int(meta["observation"]["size"])
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float64).reshape(-1)
+        if x.shape[0] != self.obs_size:
+            raise ValueError(f"observation has {x.shape[0]} values, this policy expects {self.obs_size}")
+        if self.obs_mean is not None:
+            x = np.clip((x - self.obs_mean) / self.obs_std, -self.obs_clip, self.obs_clip)
+        for kind, w, b in self.layers:
+            x = x @ w.T + b if kind == "linear" else _ACTIVATIONS[kind](x)
+        return np.clip(x, self.action_low, self.action_high).astype(np.float32)
+
+    def observation_builder(self, robot: RobotDescription = DEFAULT_ROBOT) -> ObservationBuilder:
+        """The builder that makes the observations this policy was trained on."""
+        o = self.meta["observation"]
+        hm = None if o["blind"] else HeightmapSpec(**o["heightmap"])
+        return ObservationBuilder(robot, hm, len(self.action_low))
+
+    def action_mapping(self, robot: RobotDescription = DEFAULT_ROBOT) -> ActionMapping:
+        return ActionMapping(robot, ActionSpec(**self.meta["action"]["spec"]))
+
+
+def load_policy(path: str | Path, robot: RobotDescription = DEFAULT_ROBOT) -> ExportedPolicy:
+    """Load an exported policy, refusing anything unsafe or mismatched."""
+    from safetensors.numpy import load_file
+
+    wpath, mpath = _resolve(path)
+    for f in (wpath, mpath):
+        if not f.exists():
+            raise PolicyLoadError(f"missing {f}; an exported policy is {WEIGHTS_NAME} + {META_NAME}")
+    kind = _sniff(wpath)
+    if kind != "safetensors":
+        raise PolicyLoadError(f"{wpath} is not a safetensors file (it looks like: {kind}); refusing to load it")
+    try:
+        meta = json.loads(mpath.read_text())
+    except json.JSONDecodeError as exc:
+        raise PolicyLoadError(f"{mpath} is not valid JSON: {exc}") from None
+    if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
+        raise PolicyLoadError(f"{mpath}: not a {FORMAT} v{FORMAT_VERSION} metadata file")
+    want = robot.description_hash()
+    if meta.get("robot_description_hash") != want:
+        raise PolicyLoadError(
+            f"{mpath}: trained for robot description {meta.get('robot_description_hash')!r} "
+            f"({meta.get('robot_name')}), this robot is {want!r}; refusing to run it"
+        )
+    try:
+        weights = load_file(str(wpath))
+    except Exception as exc:  # safetensors raises its own error types
+        raise PolicyLoadError(f"{wpath}: not a valid safetensors file ({exc})") from None
+    policy = ExportedPolicy(weights, meta)
+    expected = policy.observation_builder(robot).describe()
+    if expected != meta["observation"]["layout"]:
+        raise PolicyLoadError(f"{mpath}: observation layout differs from this package's observation builder")
+    return policy
+
+
+def metadata_template(builder: ObservationBuilder, spec: ActionSpec, control_hz: float, robot: RobotDescription) -> dict:
+    """The metadata fields that describe the observation, action and robot."""
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "robot_name": robot.name,
+        "robot_description_hash": robot.description_hash(),
+        "control_hz": control_hz,
+        "observation": {
+            "size": builder.size,
+            "blind": builder.blind,
+            "layout": builder.describe(),
+            "heightmap": None if builder.heightmap is None else asdict(builder.heightmap),
+        },
+        "action": {"low": [-1.0] * 5, "high": [1.0] * 5, "spec": asdict(spec)},
+    }

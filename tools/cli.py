@@ -1,0 +1,203 @@
+"""The `flipper` command line: composes the layers; holds no logic of its own.
+
+Each subcommand imports what it needs when it runs, so `flipper --help` and the
+hardware commands never pull in the simulator or stable-baselines3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _add_demo(sub) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="the main job: a policy drives the simulated robot over a mixed course (summary, plot, video)",
+        description="Runs the shipped policy on the embedded default and writes a summary table, a plot and an mp4.",
+    )
+    p.add_argument("--out", default="out/demo", help="folder for the plot, the video and summary.json (default: out/demo)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the first course (default: 1)")
+    p.add_argument("--courses", type=int, default=3, help="how many mixed courses to drive (default: 3)")
+    p.add_argument("--policy", default="shipped", help="'shipped' (the shipped TD3 policy), 'baseline', or an exported policy folder")
+    p.add_argument("--no-video", action="store_true", help="skip the mp4 (rendering is the slowest part)")
+    p.add_argument("--sim-only", action="store_true", help="drive the simulator directly instead of through the virtual CAN bus")
+    p.set_defaults(func=_demo)
+
+
+def _demo(args) -> int:
+    from .demo import run_demo
+
+    return run_demo(args)
+
+
+def _add_train(sub) -> None:
+    p = sub.add_parser("train", help="train an A2C or TD3 flipper policy with stable-baselines3", description="Train a policy; checkpoints, TensorBoard logs and held-out evaluations go to --out.")
+    p.add_argument("--algo", choices=["a2c", "td3"], required=True, help="learning algorithm")
+    p.add_argument("--config", default=None, help="hyperparameter TOML file, or the name of a shipped one (a2c, td3); default: the algo's")
+    p.add_argument("--env", default=None, help="environment id (default: the config's, Flipper-Mixed-v0)")
+    p.add_argument("--reward", default=None, choices=["sparse", "dense", "shaped", "custom"], help="reward preset (default: the config's)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--timesteps", type=int, default=200_000, help="total environment steps (default: 200000)")
+    p.add_argument("--out", required=True, help="run folder")
+    p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
+    p.add_argument("--max-minutes", type=float, default=None, help="stop after this much wall time (default: the config's)")
+    p.add_argument("--n-envs", type=int, default=None, help="parallel environments (default: the config's)")
+    p.add_argument("--no-randomization", action="store_true", help="train with domain randomisation off")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_train)
+
+
+def _train(args) -> int:
+    from ..policies.training import TrainConfig, train
+
+    cfg = TrainConfig.load(args.config or args.algo)
+    if cfg.algo != args.algo:
+        raise SystemExit(f"error: config {args.config} is for {cfg.algo}, not {args.algo}")
+    if args.max_minutes is not None:
+        cfg.max_minutes = args.max_minutes
+    if args.n_envs is not None:
+        cfg.n_envs = args.n_envs
+    if args.no_randomization:
+        cfg.env_kwargs = dict(cfg.env_kwargs, randomize=False)
+    summary = train(
+        cfg,
+        args.out,
+        seed=args.seed,
+        timesteps=args.timesteps,
+        resume=args.resume,
+        reward=args.reward,
+        env_id=args.env,
+        progress_bar=not args.no_progress,
+        command=["flipper"] + sys.argv[1:],
+    )
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _add_eval(sub) -> None:
+    p = sub.add_parser("eval", help="evaluate a policy (or the baseline) on a suite of terrains", description="Runs the episodes a suite file describes and writes per-episode records and a summary.")
+    p.add_argument("--policy", required=True, help="an exported policy folder, 'baseline', or 'shipped-td3' / 'shipped-a2c'")
+    p.add_argument("--suite", default="nominal", help="suite TOML file or a shipped suite name: nominal, hard, shifted (default: nominal)")
+    p.add_argument("--episodes", type=int, default=None, help="episodes per suite entry (default: the suite's)")
+    p.add_argument("--seed", type=int, default=None, help="first seed (default: the suite's held-out seeds)")
+    p.add_argument("--json", dest="json_out", default=None, help="write records and summary to this JSON file")
+    p.add_argument("--markdown", default=None, help="write a markdown table to this file")
+    p.add_argument("--plots", default=None, help="folder for plots (success by terrain and difficulty, episode traces)")
+    p.add_argument("--video", default=None, help="comma-separated episode indices to record as mp4 into --plots (or ./)")
+    p.add_argument("--workers", type=int, default=1, help="processes to run episodes in (default: 1)")
+    p.set_defaults(func=_eval)
+
+
+def _eval(args) -> int:
+    from ..policies.evaluation import main_eval
+
+    return main_eval(args)
+
+
+def _add_export(sub) -> None:
+    p = sub.add_parser("export", help="export a trained model to safe weights + metadata", description="Writes policy.safetensors and policy.json; the robot loads only these.")
+    p.add_argument("--run", default=None, help="a training run folder (uses final_model.zip, final_vecnormalize.pkl, run.json)")
+    p.add_argument("--model", default=None, help="a stable-baselines3 zip (instead of --run)")
+    p.add_argument("--vecnormalize", default=None, help="the run's VecNormalize statistics (with --model)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=_export)
+
+
+def _export(args) -> int:
+    from ..policies.export import export_model
+
+    if args.run:
+        run = Path(args.run)
+        vn = run / "final_vecnormalize.pkl"
+        out = export_model(run / "final_model.zip", args.out, vn if vn.exists() else None, run / "run.json")
+    elif args.model:
+        out = export_model(args.model, args.out, args.vecnormalize)
+    else:
+        raise SystemExit("error: give --run or --model")
+    print(f"exported to {out}")
+    return 0
+
+
+def _add_bench(sub) -> None:
+    p = sub.add_parser("bench", help="benchmarks (scripts that print figures; see BENCHMARKS.md)", description="Throughput and timing benchmarks.")
+    bsub = p.add_subparsers(dest="bench", required=True)
+    s = bsub.add_parser("sim", help="simulator throughput against raw pybullet stepping", description="Env steps/s vs raw pybullet physics steps/s on the same robot and course, one core.")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--seconds", type=float, default=10.0, help="seconds per measurement (default: 10)")
+    s.add_argument("--terrain", default="mixed", help="terrain family (default: mixed)")
+    s.add_argument("--repeats", type=int, default=3, help="alternating repeats, the median is reported (default: 3)")
+    s.set_defaults(func=_bench_sim)
+    try:
+        from .hardware_commands import register_bench
+
+        register_bench(bsub)
+    except ImportError:
+        pass
+
+
+def _bench_sim(args) -> int:
+    from ..sim.benchmark import run
+
+    res = run(seconds=args.seconds, terrain=args.terrain, repeats=args.repeats)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        for k, v in res.items():
+            print(f"{k:32s} {v}")
+    return 0
+
+
+def _add_drive(sub) -> None:
+    p = sub.add_parser("drive", help="drive one simulated episode with a policy or the baseline", description="One episode in the simulator; prints its record, optionally writes an mp4.")
+    p.add_argument("--terrain", default="mixed", help="terrain family (default: mixed)")
+    p.add_argument("--difficulty", type=float, default=0.5, help="difficulty in [0, 1] (default: 0.5)")
+    p.add_argument("--policy", default="baseline", help="'baseline', 'shipped-td3', 'shipped-a2c' or an exported policy folder")
+    p.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
+    p.add_argument("--video", default=None, help="write an mp4 of the episode here")
+    p.set_defaults(func=_drive)
+
+
+def _drive(args) -> int:
+    from ..policies.evaluation import drive_once
+
+    rec = drive_once(args.policy, args.terrain, args.difficulty, args.seed, args.video)
+    print(json.dumps({k: v for k, v in rec.items() if k != "trace"}, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flipper",
+        description="Sim-to-real flipper control for TRADR/Absolem-class tracked robots: simulate, train, evaluate, export, deploy over CAN.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_demo(sub)
+    _add_drive(sub)
+    _add_train(sub)
+    _add_eval(sub)
+    _add_export(sub)
+    _add_bench(sub)
+    try:
+        from .hardware_commands import register
+
+        register(sub)
+    except ImportError:
+        pass
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"flipper {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
