@@ -11,7 +11,7 @@ sent to a cloud service.
 from __future__ import annotations
 
 import numpy as np
-from ruckig import InputParameter, OutputParameter, Result, Ruckig, Synchronization
+from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError, Synchronization
 
 from ..robot import DEFAULT_ROBOT, RobotDescription
 
@@ -61,7 +61,17 @@ class FlipperTrajectory:
     def step(self) -> tuple[list[float], list[float]]:
         """Advance one cycle; returns the set-point (position, velocity) as lists
         (this runs at the cycle rate; ``position`` etc. give arrays on demand)."""
-        result = self._otg.update(self._inp, self._out)
+        try:
+            result = self._otg.update(self._inp, self._out)
+        except RuckigError:
+            # Seen with round-off sized velocities at a target switch: restart the
+            # profile from the current set-point at rest, which is continuous in position.
+            self._inp.current_velocity = [0.0] * self.dofs
+            self._inp.current_acceleration = [0.0] * self.dofs
+            try:
+                result = self._otg.update(self._inp, self._out)
+            except RuckigError:
+                result = None
         if result == Result.Working or result == Result.Finished:
             self._out.pass_to_input(self._inp)
             self._pos, self._vel, self._acc = self._out.new_position, self._out.new_velocity, self._out.new_acceleration

@@ -135,6 +135,7 @@ class FlipperEnv(gym.Env):
             "difficulty": difficulty,
             "speed_command": speed,
             "goal_x": course.goal_x,
+            "x": float(st.position[0]),
             "randomization": dict(self.sample.values),
         }
         return obs, info
@@ -213,6 +214,8 @@ class FlipperEnv(gym.Env):
             "time": t,
             "goal_x": self.course.goal_x,
         }
+        if terminated:
+            info["is_success"] = bool(goal)  # read by stable-baselines3's Monitor and EvalCallback
         return obs, reward, terminated, False, info
 
     def render(self) -> np.ndarray | None:

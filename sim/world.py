@@ -27,6 +27,7 @@ TERRAIN_GROUP, ROBOT_GROUP = 1, 2  # collision groups: heightmap rays see the te
 # Gains of pybullet's constraint-based position motor (dimensionless), a stiff
 # CSP loop whose torque is capped by the compliance limit.
 _POSITION_GAINS = [0.4] * 4
+_MAX_COMPOUND = 16
 _VELOCITY_GAINS = [1.0] * 4
 
 
@@ -71,7 +72,7 @@ class TrackedRobotSim:
         self.dt = 1.0 / self.physics.physics_hz
         self.client = p.connect(p.DIRECT)
         self.robot_id = -1
-        self.terrain_id = -1
+        self.terrain_ids: list[int] = []
         self.course: Course | None = None
         self.dynamics = DynamicsSample()
         self._urdf_dir = Path(tempfile.mkdtemp(prefix="flipperctl_urdf_"))
@@ -95,7 +96,7 @@ class TrackedRobotSim:
         p.setTimeStep(self.dt, physicsClientId=c)
         p.setPhysicsEngineParameter(numSolverIterations=self.physics.solver_iterations, physicsClientId=c)
         self.robot_id = -1
-        self.terrain_id = -1
+        self.terrain_ids: list[int] = []
 
     def reset_world(self, course: Course, dyn: DynamicsSample) -> None:
         """Rebuild the world: fresh engine, robot with ``dyn`` applied, terrain ``course``."""
@@ -147,31 +148,31 @@ class TrackedRobotSim:
         self.traction = TrackTraction(c, rid, link_side, total, self.dt)
 
     def set_course(self, course: Course) -> None:
-        """Replace the terrain with ``course`` (one static compound body)."""
+        """Replace the terrain with ``course``: static bodies of compound box shapes."""
         c = self.client
-        if self.terrain_id >= 0:
-            p.removeBody(self.terrain_id, physicsClientId=c)
-        boxes = course.boxes
-        kw = dict(
-            shapeTypes=[p.GEOM_BOX] * len(boxes),
-            halfExtents=[b.half_extents for b in boxes],
-            collisionFramePositions=[b.centre for b in boxes],
-            collisionFrameOrientations=[p.getQuaternionFromEuler((0.0, b.pitch, 0.0)) for b in boxes],
-        )
-        col = p.createCollisionShapeArray(physicsClientId=c, **kw)
-        vis = p.createVisualShapeArray(
-            shapeTypes=kw["shapeTypes"],
-            halfExtents=kw["halfExtents"],
-            visualFramePositions=kw["collisionFramePositions"],
-            visualFrameOrientations=kw["collisionFrameOrientations"],
-            physicsClientId=c,
-        )
-        # (No rgbaColors above: pybullet 3.2.7 crashes with more than ~128 of them.)
-        self.terrain_id = p.createMultiBody(0, col, vis, [0, 0, 0], physicsClientId=c)
-        p.changeVisualShape(self.terrain_id, -1, rgbaColor=[0.62, 0.60, 0.55, 1.0], physicsClientId=c)
-        p.setCollisionFilterGroupMask(self.terrain_id, -1, TERRAIN_GROUP, ROBOT_GROUP | TERRAIN_GROUP, physicsClientId=c)
-        # Engine friction is the product of both bodies'; the body's own value carries it.
-        p.changeDynamics(self.terrain_id, -1, lateralFriction=1.0, physicsClientId=c)
+        for tid in self.terrain_ids:
+            p.removeBody(tid, physicsClientId=c)
+        self.terrain_ids = []
+        # pybullet builds at most 16 children into one compound shape (and silently
+        # drops the rest), so a course is split into bodies of up to 16 boxes.
+        for k in range(0, len(course.boxes), _MAX_COMPOUND):
+            boxes = course.boxes[k : k + _MAX_COMPOUND]
+            kw = dict(
+                shapeTypes=[p.GEOM_BOX] * len(boxes),
+                halfExtents=[b.half_extents for b in boxes],
+            )
+            pos = [b.centre for b in boxes]
+            orn = [p.getQuaternionFromEuler((0.0, b.pitch, 0.0)) for b in boxes]
+            col = p.createCollisionShapeArray(
+                collisionFramePositions=pos, collisionFrameOrientations=orn, physicsClientId=c, **kw
+            )
+            vis = p.createVisualShapeArray(visualFramePositions=pos, visualFrameOrientations=orn, physicsClientId=c, **kw)
+            tid = p.createMultiBody(0, col, vis, [0, 0, 0], physicsClientId=c)
+            p.changeVisualShape(tid, -1, rgbaColor=[0.62, 0.60, 0.55, 1.0], physicsClientId=c)
+            p.setCollisionFilterGroupMask(tid, -1, TERRAIN_GROUP, ROBOT_GROUP | TERRAIN_GROUP, physicsClientId=c)
+            # Engine friction is the product of both bodies'; the robot body's value carries it.
+            p.changeDynamics(tid, -1, lateralFriction=1.0, physicsClientId=c)
+            self.terrain_ids.append(tid)
         self.course = course
 
     def apply_dynamics(self, dyn: DynamicsSample) -> None:
