@@ -1,0 +1,53 @@
+"""The baseline controller and the evaluation suite runner (issue 3, sections 2 and 4)."""
+
+import json
+
+import numpy as np
+
+from flipperctl.policies.baseline import BaselineController
+from flipperctl.policies.evaluation import evaluate, load_suite, markdown_table, run_episode
+from flipperctl.sim.env import FlipperEnv
+
+
+def _success(env, policy, seed=0):
+    return run_episode(env, policy, seed)["success"]
+
+
+def test_baseline_climbs_a_step_that_flat_flippers_cannot():
+    env = FlipperEnv(terrain="step_up", difficulty=0.4, randomize=False)  # a 0.23 m step
+    try:
+        baseline = BaselineController(env.builder, env.mapping)
+        flat = lambda obs: env.mapping.to_action(np.zeros(4), 80.0)  # noqa: E731
+        assert _success(env, baseline)
+        assert not _success(env, flat)
+    finally:
+        env.close()
+
+
+def test_baseline_lowers_front_flippers_for_a_drop_and_survives_it():
+    env = FlipperEnv(terrain="step_down", difficulty=1.0, randomize=False)  # a 0.5 m drop
+    try:
+        baseline = BaselineController(env.builder, env.mapping)
+        rec = run_episode(env, baseline, 0, trace=True)
+        assert rec["success"] and not rec["tipped"]
+        assert min(r["flippers"][0] for r in rec["trace"]) < np.radians(-20)
+    finally:
+        env.close()
+
+
+def test_suite_file_runs_and_reports_per_episode_records_and_summary(tmp_path):
+    suite_file = tmp_path / "mine.toml"
+    suite_file.write_text(
+        'name = "mine"\nseed = 5\nepisodes = 2\n[[entry]]\nterrain = "flat"\ndifficulty = [0.0, 0.0]\n'
+        '[[entry]]\nterrain = "step_up"\ndifficulty = [0.2, 0.3]\n[entry.config.randomization.terms]\nmass = [1.2, 1.2]\n'
+    )
+    suite = load_suite(str(suite_file))
+    result = evaluate("baseline", suite)
+    assert [r["seed"] for r in result["episodes"]] == [5, 6, 1005, 1006]
+    s = result["summary"]
+    for key in ("success_rate", "mean_time_to_goal", "mean_max_abs_pitch_deg", "mean_max_abs_roll_deg", "mean_rms_pitch_rate", "mean_flipper_energy", "tip_overs", "mean_body_collision_steps"):
+        assert key in s
+    assert s["by_entry"]["flat"]["success_rate"] == 1.0
+    assert result["episodes"][2]["randomization"]["mass"] == 1.2
+    assert "| flat | 2 | 100% |" in markdown_table(result)
+    json.dumps({k: v for k, v in result.items() if k != "episodes"})

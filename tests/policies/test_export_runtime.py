@@ -1,0 +1,111 @@
+"""Safe export and the numpy inference runtime (issue 3, section 5)."""
+
+import json
+import pickle
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from flipperctl.policies.export import export_model
+from flipperctl.policies.runtime import PolicyLoadError, load_policy
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """Tiny TD3 and A2C models (a few hundred steps) with VecNormalize statistics."""
+    from stable_baselines3 import A2C, TD3
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from flipperctl.sim.env import FlipperEnv
+
+    out = {}
+    root = tmp_path_factory.mktemp("models")
+    for name, cls, kw in (
+        ("td3", TD3, dict(learning_starts=50, batch_size=32, policy_kwargs={"net_arch": [32, 32]})),
+        ("a2c", A2C, dict(n_steps=8, use_sde=True, policy_kwargs={"net_arch": [32, 32], "log_std_init": -2.0})),
+    ):
+        venv = VecNormalize(DummyVecEnv([lambda: FlipperEnv(terrain="flat")]), norm_obs=True, norm_reward=False)
+        model = cls("MlpPolicy", venv, seed=0, device="cpu", **kw)
+        model.learn(200)
+        model.save(str(root / f"{name}.zip"))
+        venv.save(str(root / f"{name}_vn.pkl"))
+        (root / f"{name}_run.json").write_text(json.dumps({"algo": name}))
+        out[name] = (model, venv, root)
+        venv.close()
+    return out
+
+
+@pytest.mark.parametrize("algo", ["td3", "a2c"])
+def test_runtime_matches_stable_baselines3_to_1e5(trained, algo, tmp_path):
+    model, venv, root = trained[algo]
+    path = export_model(root / f"{algo}.zip", tmp_path / algo, root / f"{algo}_vn.pkl", root / f"{algo}_run.json")
+    policy = load_policy(path)
+    rng = np.random.default_rng(0)
+    worst, inside = 0.0, 0
+    for _ in range(200):
+        # Observations like the ones training saw: around the running statistics.
+        rms = venv.obs_rms
+        obs = (rms.mean + np.sqrt(rms.var) * rng.normal(0.0, 1.0, rms.mean.shape)).astype(np.float32)
+        expected, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
+        got = policy(obs)
+        worst = max(worst, float(np.abs(got - expected).max()))
+        inside += int(np.any(np.abs(expected) < 0.99))
+    assert worst < 1e-5
+    assert inside > 100  # most actions are not clipped, so the comparison means something
+
+
+def test_loader_refuses_a_pickle_with_a_payload_without_unpickling_it(tmp_path):
+    marker = tmp_path / "payload_ran"
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    bad = tmp_path / "policy.pkl"
+    bad.write_bytes(pickle.dumps(Payload()))
+    with pytest.raises(PolicyLoadError, match="pickle"):
+        load_policy(bad)
+    # Also disguised as an export: a pickle renamed to policy.safetensors.
+    folder = tmp_path / "disguised"
+    folder.mkdir()
+    (folder / "policy.safetensors").write_bytes(pickle.dumps(Payload()))
+    (folder / "policy.json").write_text("{}")
+    with pytest.raises(PolicyLoadError):
+        load_policy(folder)
+    assert not marker.exists()
+
+
+def test_loader_refuses_a_stable_baselines3_zip(trained):
+    _, _, root = trained["td3"]
+    with pytest.raises(PolicyLoadError, match="zip"):
+        load_policy(root / "td3.zip")
+
+
+def test_loader_refuses_other_robots_and_other_layouts(trained, tmp_path):
+    _, _, root = trained["td3"]
+    path = export_model(root / "td3.zip", tmp_path / "p", root / "td3_vn.pkl")
+    meta = json.loads((path / "policy.json").read_text())
+    meta["robot_description_hash"] = "0123456789abcdef"
+    (path / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyLoadError, match="robot description"):
+        load_policy(path)
+    meta = json.loads(json.dumps(meta))
+    from flipperctl.robot import DEFAULT_ROBOT
+
+    meta["robot_description_hash"] = DEFAULT_ROBOT.description_hash()
+    meta["observation"]["layout"][0]["size"] = 3
+    (path / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyLoadError, match="layout"):
+        load_policy(path)
+
+
+def test_runtime_imports_neither_sb3_nor_pybullet():
+    code = (
+        "import sys; import flipperctl.policies.runtime as r; "
+        "bad = [m for m in ('stable_baselines3', 'pybullet', 'flipperctl.sim', 'torch') if m in sys.modules]; "
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr

@@ -1,0 +1,54 @@
+"""Reward terms and potential-based shaping (issue 3, section 1)."""
+
+import numpy as np
+import pytest
+
+from flipperctl.policies.rewards import PRESETS, TERMS, RewardConfig, RewardWrapper, potential
+from flipperctl.sim.env import FlipperEnv
+
+
+def _episode(config, steps=120, seed=0):
+    env = RewardWrapper(FlipperEnv(terrain="step_up", difficulty=0.3, randomize=False), config)
+    try:
+        _, info0 = env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        out = []
+        for _ in range(steps):
+            _, r, term, trunc, info = env.step(rng.uniform(-1, 1, 5).astype(np.float32))
+            out.append((r, info, term))
+            if term or trunc:
+                break
+        return info0, out
+    finally:
+        env.close()
+
+
+def test_potential_term_sums_to_discounted_potential_difference():
+    gamma = 0.97
+    info0, steps = _episode(RewardConfig(preset="custom", weights={"shaping": 1.0}, gamma=gamma), steps=150)
+    total = sum(gamma**t * r for t, (r, _, _) in enumerate(steps))
+    r_last, info_last, term_last = steps[-1]
+    phi_end = 0.0 if term_last else potential(info_last)
+    expected = gamma ** len(steps) * phi_end - potential(info0)
+    assert total == pytest.approx(expected, abs=1e-9)
+    assert abs(expected) > 0.1  # the robot moved: the check is not trivially 0 = 0
+
+
+def test_every_term_is_reported_and_the_reward_is_their_sum():
+    _, steps = _episode(RewardConfig(preset="dense"), steps=40)
+    for r, info, _ in steps:
+        terms = info["reward_terms"]
+        assert set(terms) == set(PRESETS["dense"])
+        assert r == pytest.approx(sum(terms.values()))
+    assert any(abs(info["reward_terms"]["progress"]) > 0 for _, info, _ in steps)
+
+
+def test_presets_zero_weights_and_bad_names():
+    assert RewardConfig(preset="dense", weights={"pitch_roll": 0.0}).resolved().get("pitch_roll") is None
+    assert set(RewardConfig(preset="sparse").resolved()) == {"goal", "tipped", "stuck"}
+    assert "shaping" in RewardConfig(preset="shaped").resolved()
+    with pytest.raises(ValueError, match="unknown reward term"):
+        RewardConfig(preset="custom", weights={"speediness": 1.0}).resolved()
+    with pytest.raises(ValueError, match="preset"):
+        RewardConfig(preset="fancy").resolved()
+    assert set(TERMS) >= {"goal", "tipped", "stuck", "progress", "pitch_roll", "pitch_roll_rate", "body_collision", "flipper_effort", "flipper_torque"}

@@ -1,0 +1,90 @@
+"""Training: seeded reproducibility and --resume after a kill (issue 3, section 3)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from flipperctl.policies.training import TrainConfig, train
+
+TINY = """
+algo = "td3"
+env = "Flipper-Flat-v0"
+reward = "dense"
+n_envs = 1
+vec_env = "dummy"
+normalize_obs = true
+eval_every = 1000
+eval_episodes = 1
+eval_seed = 10000
+checkpoint_every = 500
+[hyperparams]
+gamma = 0.98
+learning_rate = 7e-4
+batch_size = 32
+buffer_size = 5000
+learning_starts = 100
+action_noise_sigma = 0.2
+policy_kwargs = { net_arch = [32, 32] }
+"""
+
+
+def _config(tmp_path):
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY)
+    return path
+
+
+def test_seeded_runs_are_reproducible(tmp_path):
+    cfg_path = _config(tmp_path)
+    weights = []
+    for k in range(2):
+        cfg = TrainConfig.load(cfg_path)
+        train(cfg, tmp_path / f"run{k}", seed=3, timesteps=400, progress_bar=False)
+        from stable_baselines3 import TD3
+
+        m = TD3.load(str(tmp_path / f"run{k}" / "final_model.zip"), device="cpu")
+        weights.append([p.detach().clone() for p in m.policy.actor.parameters()])
+    for a, b in zip(*weights):
+        assert torch.equal(a, b)
+
+
+def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path):
+    cfg_path = _config(tmp_path)
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "flipperctl.tools.cli", "train", "--algo", "td3", "--config", str(cfg_path),
+           "--timesteps", "2000", "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    ckpt = out / "checkpoints" / "model_1000_steps.zip"
+    deadline = time.time() + 240
+    while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert ckpt.exists(), proc.stdout.read().decode()[-2000:]
+    os.killpg(proc.pid, signal.SIGKILL)  # no clean shutdown: as if the machine went away
+    proc.wait()
+    assert not (out / "final_model.zip").exists()
+
+    res = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    assert "resuming from model_" in res.stdout
+    from stable_baselines3 import TD3
+
+    final = TD3.load(str(out / "final_model.zip"), device="cpu")
+    assert final.num_timesteps == 2000
+    resumed_at = int(res.stdout.split("resuming from model_")[1].split("_steps")[0])
+    assert resumed_at >= 1000
+    assert (out / "learning_curve.png").exists()
+
+
+def test_bad_train_config_is_rejected(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text('algo = "ppo"\n')
+    with pytest.raises(ValueError, match="algo"):
+        TrainConfig.load(p)
+    p.write_text('algo = "td3"\nlearning_rate = 3\n')
+    with pytest.raises(ValueError, match="unknown keys"):
+        TrainConfig.load(p)
