@@ -117,11 +117,15 @@ class ExportedPolicy:
             x = x @ w.T + b if kind == "linear" else _ACTIVATIONS[kind](x)
         return np.clip(x, self.action_low, self.action_high).astype(np.float32)
 
+    @property
+    def heightmap_spec(self) -> HeightmapSpec | None:
+        """The heightmap this policy reads (None for a blind policy)."""
+        hm = self.meta["observation"]["heightmap"]
+        return None if hm is None else HeightmapSpec(**hm)
+
     def observation_builder(self, robot: RobotDescription = DEFAULT_ROBOT) -> ObservationBuilder:
         """The builder that makes the observations this policy was trained on."""
-        o = self.meta["observation"]
-        hm = None if o["blind"] else HeightmapSpec(**o["heightmap"])
-        return ObservationBuilder(robot, hm, len(self.action_low))
+        return ObservationBuilder(robot, self.heightmap_spec, len(self.action_low))
 
     def action_mapping(self, robot: RobotDescription = DEFAULT_ROBOT) -> ActionMapping:
         return ActionMapping(robot, ActionSpec(**self.meta["action"]["spec"]))

@@ -221,15 +221,18 @@ class TrackedRobotSim:
         self._track_pos[:] = 0.0
 
     # -- commands (what the drives receive) ---------------------------------
-    def set_flipper_setpoints(self, position, velocity, torque_limit: float) -> None:
-        """Cyclic synchronous position set-points with one torque limit (compliance).
+    def set_flipper_setpoints(self, position, velocity, torque_limit) -> None:
+        """Cyclic synchronous position set-points with a torque limit (compliance):
+        one value for all four flippers or one per flipper (N m).
 
         Called once per physics step, so it takes plain sequences and does no array work.
         """
-        if torque_limit != self._torque_limit:
-            t = min(max(float(torque_limit), 0.0), self.robot.flipper.max_torque)
-            self._flipper_force = [t * self.dynamics.flipper_strength] * 4
-            self._torque_limit = torque_limit
+        key = torque_limit if isinstance(torque_limit, (int, float)) else tuple(torque_limit)
+        if key != self._torque_limit:
+            top, k = self.robot.flipper.max_torque, self.dynamics.flipper_strength
+            limits = [key] * 4 if isinstance(key, (int, float)) else list(key)
+            self._flipper_force = [min(max(float(t), 0.0), top) * k for t in limits]
+            self._torque_limit = key
         p.setJointMotorControlArray(
             self.robot_id,
             self.flipper_joints,
