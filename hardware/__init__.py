@@ -1,0 +1,24 @@
+"""flipperctl.hardware: the robot side of sim-to-real.
+
+CANopen (CiA 402) drives and a CANopen IMU over python-can, the safety
+supervisor, and the control loop that runs a policy exactly as the simulator
+does (onboard/ estimators, observation builder, action mapping, ruckig
+set-points).  ``virtual`` holds the virtual devices used in tests and
+benchmarks.  Never imports the simulator, pybullet or stable-baselines3.
+"""
+
+from .config import BusConfig, HardwareConfig, NodeConfig, SafetyConfig, TimingConfig, UnitsConfig
+from .controller import FlipperController, Lifecycle
+from .deploy import deploy
+from .errors import ArmingError, BringUpError, BusError, HardwareConfigError, HardwareError, LifecycleError
+from .perception import FlatPerception, NoPerception, PerceptionSource
+from .policy import ConstantPolicy, HoldPolicy, Policy, SweepPolicy
+from .safety import SafetyEvent, SafetyState, SafetySupervisor
+from .virtual import NumpyPlant, Plant, PlantCommand, VirtualRobot
+
+__all__ = [
+    "ArmingError", "BringUpError", "BusConfig", "BusError", "ConstantPolicy", "FlatPerception", "FlipperController",
+    "HardwareConfig", "HardwareConfigError", "HardwareError", "HoldPolicy", "Lifecycle", "LifecycleError", "NoPerception",
+    "NodeConfig", "NumpyPlant", "PerceptionSource", "Plant", "PlantCommand", "Policy", "SafetyConfig", "SafetyEvent",
+    "SafetyState", "SafetySupervisor", "SweepPolicy", "TimingConfig", "UnitsConfig", "VirtualRobot", "deploy",
+]

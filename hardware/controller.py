@@ -1,0 +1,622 @@
+"""The flipper controller: a ros2_control-like lifecycle around one fixed-rate cycle.
+
+Lifecycle::
+
+    configure()   bus up, NMT pre-operational, SDO set-up of every node (modes,
+                  limits, heartbeats, PDO mapping), controller heartbeat on, NMT start
+    activate()    wait for fresh TPDOs and heartbeats, arm the supervisor, walk the
+                  drives to OPERATION ENABLED
+    run()/step()  the cycle, at timing.cycle_hz
+    deactivate()  tracks ramp to zero, flippers hold, drives disabled
+    cleanup()     NMT pre-operational, heartbeats off, bus down
+
+One cycle (SDO never, PDOs only)::
+
+    SYNC -> wait for the TPDOs -> read -> supervise -> set-points
+    (onboard.FlipperTrajectory) -> safety limits -> RPDOs -> every n-th cycle:
+    estimate (onboard.StateEstimator), observe (onboard.ObservationBuilder),
+    policy, action mapping -> new trajectory targets (used from the next cycle)
+
+Usage::
+
+    with FlipperController(config, policy) as ctl:   # configure + activate
+        report = ctl.run(duration=10.0)
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from enum import Enum
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import can
+import canopen
+import numpy as np
+
+from ..onboard.action import ActionMapping
+from ..onboard.estimation import StateEstimator
+from ..onboard.observation import HeightmapSpec, ObservationBuilder
+from ..onboard.operator import HeadingHoldOperator
+from ..onboard.state import EstimatedState, SensorReading
+from ..onboard.trajectory import FlipperTrajectory
+from ..robot import FLIPPER_NAMES, TRACK_NAMES
+from . import protocol as p
+from .canbus import CanRecorder, FrameMonitor, GuardedListener, ReceptionGuard, RxStats, open_bus
+from .config import HardwareConfig
+from .devices import Device, Drive, Imu
+from .errors import BringUpError, BusError, HardwareConfigError, LifecycleError
+from .perception import FlatPerception, NoPerception, PerceptionSource
+from .policy import HoldPolicy, Policy
+from .safety import STOPPED, SafetyState, SafetySupervisor
+from .telemetry import TelemetryWriter
+from .timing import RateScheduler, TimingStats
+
+logger = logging.getLogger(__name__)
+
+
+class Lifecycle(str, Enum):
+    UNCONFIGURED = "unconfigured"
+    INACTIVE = "inactive"
+    ACTIVE = "active"
+    FINALIZED = "finalized"
+
+
+class ControllerNetwork(canopen.Network):
+    """canopen's Network, counting what we send (for the bus load)."""
+
+    def __init__(self, bus: can.BusABC, stats: RxStats, count_tx: bool) -> None:
+        super().__init__(bus)
+        self.stats = stats
+        self.count_tx = count_tx
+        self.tx_dlc: dict[int, int] = {}
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        try:
+            super().send_message(can_id, data, remote)
+        except can.CanError as exc:
+            raise BusError(f"send 0x{can_id:03X} failed: {exc}") from exc
+        self.stats.sent += 1
+        if self.count_tx:
+            n = len(data)
+            self.tx_dlc[n] = self.tx_dlc.get(n, 0) + 1
+
+
+class CycleSync:
+    """Lets the cycle wait until every TPDO due on this SYNC has arrived."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._event = threading.Event()
+        self.expected: frozenset[int] = frozenset()
+        self._got: set[int] = set()
+        self._since = 0.0
+        self.last_rx = 0.0  # timestamp of the last TPDO of this cycle
+
+    def begin(self, wall_time: float) -> None:
+        with self._lock:
+            self._got.clear()
+            self._event.clear()
+            self._since = wall_time
+            self.last_rx = 0.0
+
+    def arrived(self, cob_id: int, timestamp: float) -> None:
+        with self._lock:
+            if cob_id in self.expected and timestamp >= self._since:
+                self._got.add(cob_id)
+                if timestamp > self.last_rx:
+                    self.last_rx = timestamp
+                if len(self._got) >= len(self.expected):
+                    self._event.set()
+
+    def wait(self, timeout: float) -> bool:
+        return self._event.wait(timeout)
+
+    @property
+    def missing(self) -> frozenset[int]:
+        with self._lock:
+            return self.expected - self._got
+
+
+class FlipperController:
+    """See the module docstring.  ``policy`` defaults to :class:`HoldPolicy`;
+    ``speed`` is the operator's forward speed (m/s, heading hold as in the
+    simulator); ``realtime=False`` runs cycles back to back (lockstep tests)."""
+
+    def __init__(
+        self,
+        config: HardwareConfig | None = None,
+        policy: Policy | None = None,
+        *,
+        perception: PerceptionSource | None = None,
+        speed: float = 0.0,
+        heading_gain: float = 2.0,
+        can_log: str | Path | None = None,
+        telemetry: str | Path | None = None,
+        realtime: bool = True,
+    ) -> None:
+        self.config = config = (config or HardwareConfig()).validate()
+        self.robot = config.robot
+        self.policy: Policy = policy if policy is not None else HoldPolicy(config.timing.control_hz)
+        t = config.timing
+        control_hz = float(getattr(self.policy, "control_hz", t.control_hz))
+        ratio = t.cycle_hz / control_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise HardwareConfigError("timing.cycle_hz", f"{t.cycle_hz} Hz is no integer multiple of the policy's control rate {control_hz} Hz")
+        self.decimation = int(round(ratio))
+        self.control_dt = 1.0 / control_hz
+        blind = bool(getattr(self.policy, "blind", True))
+        spec = None if blind else getattr(self.policy, "heightmap_spec", None) or HeightmapSpec()
+        self.perception = perception or (NoPerception() if blind else FlatPerception(spec, self.robot))
+        self.mapping = ActionMapping(self.robot)
+        self.builder = ObservationBuilder(self.robot, spec, self.mapping.size)
+        self.estimator = StateEstimator(self.control_dt, self.robot)
+        self.trajectory = FlipperTrajectory(t.period, self.robot)
+        self.operator = HeadingHoldOperator(speed, heading_gain, robot=self.robot)
+        self.supervisor = SafetySupervisor(config)
+        self.realtime = realtime
+        self.can_log_path = Path(can_log) if can_log else None
+        self.telemetry_path = Path(telemetry) if telemetry else None
+        self.lifecycle = Lifecycle.UNCONFIGURED
+        self.timing = TimingStats(t.period)
+        self.stats = RxStats()
+        self.cycle_index = 0
+        self.policy_steps = 0
+        self.perception_missing = 0
+        self.reading = SensorReading()
+        self.estimate = EstimatedState()
+        self.action = np.zeros(self.mapping.size, dtype=np.float32)
+        self.last_observation: np.ndarray | None = None
+        self.torque_limit = self.robot.flipper.max_torque
+        self.torque_limit_sent = self.torque_limit
+        self.setpoint = np.zeros(4)
+        self.track_command = np.zeros(2)
+        self.network: ControllerNetwork | None = None
+        self.drives: dict[str, Drive] = {}
+        self.imu: Imu | None = None
+        self._sync = CycleSync()
+        self._recorder: CanRecorder | None = None
+        self._telemetry: TelemetryWriter | None = None
+        self._heartbeat_task: Any = None
+        self._heartbeat_started = 0.0
+        self._guard: ReceptionGuard | None = None
+        self._policy_running = False
+        self._enabled: set[str] = set()
+        self._hold: np.ndarray | None = None
+        self._fault_reset_phase = 0
+        self._t0 = time.monotonic()
+
+    # -- devices --------------------------------------------------------------
+    @property
+    def devices(self) -> list[Device]:
+        return [*self.drives.values(), *([self.imu] if self.imu else [])]
+
+    # -- lifecycle --------------------------------------------------------------
+    def _require(self, *states: Lifecycle) -> None:
+        if self.lifecycle not in states:
+            raise LifecycleError(f"controller is {self.lifecycle.value}; this needs {' or '.join(s.value for s in states)}")
+
+    def configure(self) -> None:
+        """Bus up and every node set up by SDO; ends with the nodes OPERATIONAL."""
+        self._require(Lifecycle.UNCONFIGURED)
+        cfg = self.config
+        own = cfg.bus.receive_own_messages or self.can_log_path is not None
+        bus = open_bus(cfg.bus, own)
+        net = ControllerNetwork(bus, self.stats, count_tx=not own)
+        net.NOTIFIER_CYCLE = 0.05  # bounded shutdown
+        self.network = net
+        canopen_rx = net.listeners[0]
+        monitor = FrameMonitor(self.stats, canopen_rx.on_message_received)
+        self._monitor = monitor
+        self._guard = ReceptionGuard(self.stats)
+        listeners: list[can.Listener] = []
+        try:
+            if self.can_log_path is not None:
+                self._recorder = CanRecorder(self.can_log_path)
+                listeners.append(GuardedListener(self._recorder, "can-log", self.stats))
+            listeners += [GuardedListener(monitor, "frame-monitor", self.stats), self._guard]
+            net.listeners = listeners
+            n = cfg.nodes
+            for name, nid in zip(FLIPPER_NAMES, n.flippers):
+                self.drives[name] = Drive(net, name, nid, "flipper", cfg)
+            for name, nid in zip(TRACK_NAMES, n.tracks):
+                self.drives[name] = Drive(net, name, nid, "track", cfg)
+            self.imu = Imu(net, "imu", n.imu, cfg)
+            for dev in self.devices:
+                monitor.expect_node(dev.node_id)
+            net.connect()
+            self._guard.notifier = net.notifier
+            net.nmt.state = "PRE-OPERATIONAL"
+            for dev in self.devices:
+                dev.configure()
+                for cob in dev.health.tpdo_periods or {}:
+                    layout_size = self._tpdo_size(dev, cob)
+                    monitor.expect(cob, layout_size)
+                dev.on_tpdo(self._sync.arrived)
+            self._sync.expected = frozenset(c for dev in self.devices for c in dev.required_tpdos())
+            period = cfg.timing.heartbeat_period
+            msg = can.Message(arbitration_id=p.HEARTBEAT_BASE + n.controller, data=[p.NMT_OPERATIONAL], is_extended_id=False)
+            self._heartbeat_task = bus.send_periodic(msg, period)
+            self._heartbeat_started = time.monotonic()
+            started = time.monotonic()
+            net.nmt.state = "OPERATIONAL"
+            self._wait_operational(started)
+        except BaseException:
+            self._close()
+            raise
+        if self.telemetry_path is not None:
+            self._telemetry = TelemetryWriter(self.telemetry_path)
+        self.lifecycle = Lifecycle.INACTIVE
+        logger.info("configured %d nodes on %s/%s", len(self.devices), cfg.bus.interface, cfg.bus.channel)
+
+    @staticmethod
+    def _tpdo_size(dev: Device, cob: int) -> int:
+        number = p.TPDO_BASE.index(cob - dev.node_id) + 1
+        return dev.node.tpdo[number].length // 8  # type: ignore[attr-defined]
+
+    def _wait_operational(self, since: float) -> None:
+        deadline = since + self.config.timing.bring_up_timeout
+        while True:
+            pending = [d for d in self.devices if not (d.health.nmt_state == p.NMT_OPERATIONAL and d.health.heartbeat_time > since)]
+            if not pending:
+                return
+            if time.monotonic() > deadline:
+                raise BringUpError("no OPERATIONAL heartbeat from " + ", ".join(f"{d.name} (node {d.node_id}, NMT {d.health.nmt_state})" for d in pending), tuple(d.name for d in pending))
+            time.sleep(0.005)
+
+    def activate(self) -> None:
+        """Wait until every node is fresh, then arm and enable the drives."""
+        self._require(Lifecycle.INACTIVE)
+        deadline = time.monotonic() + self.config.timing.bring_up_timeout
+        while True:
+            self._cycle()
+            found = self.supervisor.problems(time.monotonic(), [d.health for d in self.devices], self._samples())
+            if not found:
+                break
+            if time.monotonic() > deadline:
+                raise BringUpError("not ready to activate: " + "; ".join(f"{n}: {r}" for n, r in found), tuple(n for n, _ in found))
+            self._pace()
+        self.arm()
+        self.lifecycle = Lifecycle.ACTIVE
+
+    def arm(self) -> None:
+        """Arm the supervisor and enable every drive, starting from the measured state."""
+        self._require(Lifecycle.INACTIVE, Lifecycle.ACTIVE)
+        r = self.reading
+        self.trajectory.reset(r.flipper_position)
+        self.setpoint = np.asarray(r.flipper_position, dtype=float).copy()
+        self.estimate = self.estimator.reset(r)
+        spec = self.mapping.spec
+        self.torque_limit = self.robot.flipper.max_torque
+        self.action = self.mapping.to_action(np.clip(r.flipper_position, spec.target_low, spec.target_high), self.torque_limit)
+        self.supervisor.reset_tracks()
+        self._enabled.clear()
+        self._hold = None
+        found = self.supervisor.problems(time.monotonic(), [d.health for d in self.devices], self._samples())
+        self.supervisor.arm([f"{n}: {why}" for n, why in found])
+        deadline = time.monotonic() + self.config.timing.bring_up_timeout
+        while len(self._enabled) < len(self.drives):
+            self._cycle()
+            if self.supervisor.stopped:
+                ev = self.supervisor.events[-1]
+                raise BringUpError(f"stopped while enabling: {ev.node}: {ev.reason}", (ev.node or "",))
+            if time.monotonic() > deadline:
+                states = {n: d.sample.state for n, d in self.drives.items() if n not in self._enabled}
+                self.supervisor.disarm("enable timed out")
+                raise BringUpError("drives did not reach OPERATION ENABLED: " + ", ".join(f"{n}: {s}" for n, s in states.items()), tuple(states))
+            self._pace()
+        self.cycle_index = 0
+        self._policy_running = True
+
+    def disarm(self, reason: str = "disarm requested") -> None:
+        """Controlled stop: tracks ramp to zero, flippers hold, then voltage off."""
+        self._require(Lifecycle.ACTIVE, Lifecycle.INACTIVE)
+        if self.supervisor.armed:
+            self._policy_running = False
+            hold_until = time.monotonic() + self.config.safety.stop_hold_time
+            while time.monotonic() < hold_until or np.any(np.abs(self.track_command) > 1e-6):
+                self._cycle()
+                self._pace()
+                if not self.supervisor.armed:
+                    break
+        elif self.supervisor.stopped:
+            # Latched stop: let the quick stop finish, then take the voltage off.
+            hold_until = time.monotonic() + self.config.safety.stop_hold_time
+            while time.monotonic() < hold_until:
+                self._cycle()
+                self._pace()
+            self.supervisor.reset(f"{reason} after {self.supervisor.state.value}")
+        self.supervisor.disarm(reason)
+        self._policy_running = False
+        deadline = time.monotonic() + self.config.timing.bring_up_timeout
+        while any(d.sample.state not in (p.SWITCH_ON_DISABLED, p.FAULT) for d in self.drives.values()):
+            self._cycle()
+            self._pace()
+            if time.monotonic() > deadline:
+                logger.warning("drives did not all reach SWITCH ON DISABLED: %s", {n: d.sample.state for n, d in self.drives.items()})
+                break
+
+    def reset_faults(self) -> None:
+        """Fault-reset every drive (rising edge of bit 7) and leave a latched stop for DISARMED."""
+        self._require(Lifecycle.ACTIVE, Lifecycle.INACTIVE)
+        self.supervisor.reset("reset_faults")
+        self._policy_running = False
+        for phase in (1, 2):
+            self._fault_reset_phase = phase
+            self._cycle()
+            self._pace()
+        self._fault_reset_phase = 0
+        for d in self.devices:
+            d.emcy.clear()
+        for _ in range(3):
+            self._cycle()
+            self._pace()
+
+    def deactivate(self) -> None:
+        self._require(Lifecycle.ACTIVE)
+        self.disarm("deactivate")
+        self.lifecycle = Lifecycle.INACTIVE
+
+    def cleanup(self) -> None:
+        """Nodes back to PRE-OPERATIONAL with their heartbeats off; bus down."""
+        if self.lifecycle == Lifecycle.ACTIVE:
+            try:
+                self.deactivate()
+            except Exception as exc:  # noqa: BLE001 - cleanup must go on
+                logger.error("deactivate failed during cleanup: %s", exc)
+        if self.network is not None and self.lifecycle == Lifecycle.INACTIVE:
+            try:
+                self.network.nmt.state = "PRE-OPERATIONAL"
+                for dev in self.devices:
+                    dev.unconfigure()  # type: ignore[attr-defined]
+            except Exception as exc:  # noqa: BLE001
+                logger.warning("could not unconfigure every node: %s", exc)
+        self._close()
+        self.lifecycle = Lifecycle.FINALIZED
+
+    def _close(self) -> None:
+        if self._heartbeat_task is not None:
+            self._heartbeat_task.stop()
+            self._heartbeat_task = None
+        if self.network is not None:
+            net, self.network = self.network, None
+            time.sleep(0.02)  # let the last answers arrive and be logged
+            try:
+                net.disconnect()
+            except Exception as exc:  # noqa: BLE001
+                logger.warning("CAN disconnect: %s", exc)
+        if self._telemetry is not None:
+            self._telemetry.close()
+            self._telemetry = None
+
+    def __enter__(self) -> "FlipperController":
+        try:
+            self.configure()
+            self.activate()
+        except BaseException:
+            self.cleanup()
+            raise
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        self.cleanup()
+
+    # -- run ----------------------------------------------------------------------
+    def estop(self, reason: str = "e-stop") -> None:
+        """Emergency stop, from any thread: every drive gets quick stop from the next cycle on."""
+        self.supervisor.estop(reason)
+
+    def step(self) -> None:
+        """One cycle (no waiting; ``run`` keeps the rate)."""
+        self._require(Lifecycle.ACTIVE)
+        self._cycle()
+
+    def run(self, duration: float | None = None, cycles: int | None = None, stop: threading.Event | None = None) -> dict[str, Any]:
+        """Cycle at the configured rate (back to back if not ``realtime``) for
+        ``duration`` seconds or ``cycles`` cycles or until ``stop`` is set;
+        returns the report (timing, bus, safety)."""
+        self._require(Lifecycle.ACTIVE)
+        if duration is None and cycles is None and stop is None:
+            raise ValueError("give duration, cycles or stop")
+        period = self.config.timing.period
+        n_max = cycles if cycles is not None else (int(round(duration / period)) if duration is not None else None)
+        self.timing = TimingStats(period)
+        counts0 = self._frame_counts()
+        sched = RateScheduler(period, self.config.timing.spin)
+        started = time.perf_counter()
+        n = 0
+        while (n_max is None or n < n_max) and not (stop is not None and stop.is_set()):
+            if self.realtime:
+                woke = sched.wait()
+                self.timing.lateness.append(woke - sched.next)
+            self._cycle()
+            n += 1
+            if self.realtime:
+                sched.advance()
+        self.timing.overruns, self.timing.skipped = sched.overruns, sched.skipped
+        return self.report(time.perf_counter() - started, counts0)
+
+    def _pace(self) -> None:
+        if self.realtime:
+            time.sleep(self.config.timing.period)
+
+    # -- the cycle ----------------------------------------------------------------
+    def _samples(self) -> dict[str, Any]:
+        return {n: d.sample for n, d in self.drives.items()}
+
+    def _cycle(self) -> None:
+        net = self.network
+        if net is None:
+            raise LifecycleError("not configured")
+        t = self.config.timing
+        t0 = time.perf_counter()
+        self._sync.begin(time.time())
+        net.sync.transmit()
+        if not self._sync.wait(t.tpdo_wait):
+            self.timing.tpdo_timeouts += 1
+        # -- read
+        now = time.monotonic()
+        samples = {n: d.read() for n, d in self.drives.items()}
+        assert self.imu is not None
+        gyro, accel, rpy = self.imu.read()
+        fl = [samples[n] for n in FLIPPER_NAMES]
+        tr = [samples[n] for n in TRACK_NAMES]
+        self.reading = r = SensorReading(
+            time=now - self._t0, gyro=gyro, accel=accel, orientation_rpy=rpy,
+            flipper_position=np.array([s.position for s in fl]), flipper_velocity=np.array([s.velocity for s in fl]),
+            flipper_torque=np.array([s.torque for s in fl]),
+            track_position=np.array([s.position for s in tr]), track_velocity=np.array([s.velocity for s in tr]),
+        )
+        # -- supervise
+        emcy = []
+        for d in self.devices:
+            while d.emcy:
+                e = d.emcy.popleft()
+                emcy.append((d.name, e.code, e.get_desc()))
+        sup = self.supervisor
+        sup.check(now, [d.health for d in self.devices], samples, emcy)
+        for name in list(self._enabled):
+            if samples[name].state != p.OPERATION_ENABLED:
+                sup.drive_left_enabled(name, samples[name].state)
+        state = sup.state
+        # -- set-points and safety
+        if state == SafetyState.ARMED:
+            self._hold = None
+            if self._policy_running:
+                pos, _ = self.trajectory.step()
+                tracks = sup.limit_tracks(*self._track_request, t.period)
+            else:
+                pos = self.trajectory.position
+                tracks = sup.limit_tracks(0.0, 0.0, t.period)
+            setpoint, torque_limit = sup.limit_flippers(pos, self.torque_limit)
+            cws = {}
+            for name, s in samples.items():
+                cws[name] = p.controlword_towards(s.state, p.OPERATION_ENABLED)
+                if s.state == p.OPERATION_ENABLED and name not in self._enabled:
+                    self._enabled.add(name)
+        else:
+            self._policy_running = False
+            self._enabled.clear()
+            if self._hold is None:
+                self._hold = r.flipper_position.copy()
+                sup.reset_tracks()
+                self.trajectory.reset(self._hold)
+            setpoint, torque_limit = sup.limit_flippers(self._hold, self.torque_limit)
+            tracks = np.zeros(2)
+            if state in STOPPED and self._fault_reset_phase == 0:
+                cws = {n: int(p.Controlword.QUICK_STOP) for n in samples}
+            else:
+                cws = {n: int(p.Controlword.DISABLE_VOLTAGE) for n in samples}
+                if self._fault_reset_phase == 2:
+                    cws = {n: int(p.Controlword.FAULT_RESET) if s.state == p.FAULT else cws[n] for n, s in samples.items()}
+        self.setpoint, self.torque_limit_sent, self.track_command = setpoint, torque_limit, tracks
+        # -- write
+        for i, name in enumerate(FLIPPER_NAMES):
+            self.drives[name].write(cws[name], float(setpoint[i]), torque_limit)
+        for i, name in enumerate(TRACK_NAMES):
+            self.drives[name].write(cws[name], float(tracks[i]))
+        sent = time.time()
+        if self._sync.last_rx > 0:
+            self.timing.latency.append(sent - self._sync.last_rx)
+        self.timing.compute.append(time.perf_counter() - t0)
+        self.timing.starts.append(t0)
+        # -- policy, every n-th cycle, after the write: off the TPDO-to-RPDO path.  Its
+        # targets shape the set-points from the next cycle on (one cycle of latency,
+        # inside the simulator's randomised 0-40 ms).
+        policy_step = self._policy_running and state == SafetyState.ARMED and self.cycle_index % self.decimation == 0
+        invalid = None
+        if policy_step:
+            invalid = self._policy_step(r)
+        if self._telemetry is not None:
+            self._record(samples, invalid, policy_step)
+        self.cycle_index += 1
+
+    def _policy_step(self, r: SensorReading) -> str | None:
+        self.estimate = est = self.estimator.update(r)
+        heightmap = None
+        if not self.builder.blind:
+            heightmap = self.perception.heightmap()
+            if heightmap is None:
+                self.perception_missing += 1
+                return "no heightmap"
+        obs = self.builder.build(est, self.operator.speed, self.action, heightmap)
+        self.last_observation = obs
+        try:
+            raw = self.policy(obs)
+        except Exception as exc:  # noqa: BLE001 - a failing policy must not stop the loop
+            logger.error("policy raised %s: %s", type(exc).__name__, exc)
+            raw = None
+        action, invalid = self.supervisor.sanitize_action(raw, self.action)
+        cmd = self.mapping.to_command(action)
+        self.trajectory.set_target(cmd.targets)
+        self.torque_limit = cmd.torque_limit
+        self.action = action
+        self._track_request = self.operator.track_speeds(float(r.orientation_rpy[2]))
+        self.policy_steps += 1
+        return invalid
+
+    _track_request: tuple[float, float] = (0.0, 0.0)
+
+    def _record(self, samples: dict[str, Any], invalid: str | None, policy_step: bool) -> None:
+        r = self.reading
+        assert self._telemetry is not None
+        self._telemetry.write({
+            "t": r.time, "cycle": self.cycle_index, "safety": self.supervisor.state.value,
+            "drive_states": "|".join(samples[n].state for n in (*FLIPPER_NAMES, *TRACK_NAMES)),
+            "q": r.flipper_position, "dq": r.flipper_velocity, "tau": r.flipper_torque,
+            "q_setpoint": self.setpoint, "q_target": self.trajectory.target, "torque_limit": self.torque_limit_sent,
+            "track_position": r.track_position, "track_velocity": r.track_velocity, "track_command": self.track_command,
+            "gyro": r.gyro, "accel": r.accel, "rpy": r.orientation_rpy,
+            "roll_estimate": self.estimate.roll, "pitch_estimate": self.estimate.pitch,
+            "action": self.action, "policy_step": policy_step, "invalid_action": invalid or "",
+            "latency_ms": (self.timing.latency[-1] * 1e3) if self.timing.latency else float("nan"),
+        })
+
+    # -- report ---------------------------------------------------------------------
+    def _frame_counts(self) -> tuple[dict[int, int], float]:
+        counts = dict(self.stats.dlc)
+        if self.network is not None:
+            for k, v in self.network.tx_dlc.items():
+                counts[k] = counts.get(k, 0) + v
+        return counts, time.monotonic()
+
+    def bus_report(self, counts0: tuple[dict[int, int], float] | None = None) -> dict[str, Any]:
+        """Frames and estimated load of a 1 Mbit/s (or the configured) bus since ``counts0``."""
+        counts, t1 = self._frame_counts()
+        base, t0 = counts0 if counts0 is not None else ({}, self._heartbeat_started)
+        diff = {k: v - base.get(k, 0) for k, v in counts.items()}
+        duration = t1 - t0
+        if self.network is not None and self.network.count_tx:
+            # Our own heartbeat goes out through python-can's cyclic task, not canopen: add it.
+            diff[1] = diff.get(1, 0) + int(duration / self.config.timing.heartbeat_period)
+        load = p.bus_load(diff, duration, self.config.bus.bitrate)
+        return {"duration_s": duration, "frames_by_length": {str(k): v for k, v in sorted(diff.items())}, **load}
+
+    def report(self, elapsed: float | None = None, counts0: tuple[dict[int, int], float] | None = None) -> dict[str, Any]:
+        sup = self.supervisor
+        return {
+            "timing": self.timing.report(),
+            "bus": self.bus_report(counts0),
+            "frames": self.stats.as_dict(),
+            "implausible_tpdos": {d.name: d.implausible for d in self.devices if d.implausible},
+            "safety": {
+                "state": sup.state.value,
+                "events": [e.as_dict() for e in sup.events],
+                "invalid_actions": sup.invalid_actions,
+                "clamped_setpoints": sup.clamped_setpoints,
+                "emcy": [{"node": n, "code": f"0x{c:04X}", "description": d} for n, c, d in sup.emcy_received],
+            },
+            "policy_steps": self.policy_steps,
+            "perception_missing": self.perception_missing,
+            "elapsed_s": elapsed,
+            "can_log": str(self.can_log_path) if self.can_log_path else None,
+            "can_log_frames": self._recorder.frames if self._recorder else None,
+            "telemetry": str(self.telemetry_path) if self.telemetry_path else None,
+        }
+
+    @property
+    def safety_state(self) -> SafetyState:
+        return self.supervisor.state

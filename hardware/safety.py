@@ -1,0 +1,221 @@
+"""The safety supervisor: what may be sent to the drives, and when everything stops.
+
+States::
+
+    DISARMED --arm()--> ARMED --(heartbeat/TPDO stale, drive left OPERATION ENABLED)--> QUICK_STOP
+        ^                 |  \\--(EMCY, drive FAULT)-----------------------------------> FAULT
+        |                 \\----(estop())---------------------------------------------> ESTOP
+        +----disarm() / reset() from any state
+
+QUICK_STOP, FAULT and ESTOP are latched: every drive gets the quick stop command
+(flippers hold, tracks ramp down) until ``reset()``; re-arming is explicit.
+Every transition is logged and kept in ``events`` with the node and the reason.
+
+Before anything is sent: actions that are not finite, have the wrong shape, or
+leave [-1, 1] are replaced by the previous action (a hold, as in the simulator);
+flipper set-points are clipped to the soft joint limits, the torque limit to the
+robot's [min_torque, max_torque], track speeds to +-max_speed and ramped at
+max_acceleration (what the simulator's belt motors do).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from ..robot import RobotDescription
+from . import protocol as p
+from .config import HardwareConfig
+from .devices import DriveSample, NodeHealth
+from .errors import ArmingError
+
+logger = logging.getLogger(__name__)
+
+
+class SafetyState(str, Enum):
+    DISARMED = "disarmed"
+    ARMED = "armed"
+    QUICK_STOP = "quick_stop"
+    FAULT = "fault"
+    ESTOP = "estop"
+
+
+STOPPED = (SafetyState.QUICK_STOP, SafetyState.FAULT, SafetyState.ESTOP)
+_SEVERITY = {SafetyState.DISARMED: 0, SafetyState.ARMED: 0, SafetyState.QUICK_STOP: 1, SafetyState.FAULT: 2, SafetyState.ESTOP: 3}
+
+
+@dataclass(frozen=True)
+class SafetyEvent:
+    time: float  # monotonic
+    previous: SafetyState
+    state: SafetyState
+    reason: str
+    node: str | None = None
+
+    def as_dict(self) -> dict:
+        return {"time": self.time, "from": self.previous.value, "to": self.state.value, "reason": self.reason, "node": self.node}
+
+
+class SafetySupervisor:
+    def __init__(self, config: HardwareConfig) -> None:
+        self.config = config
+        self.robot: RobotDescription = config.robot
+        self._state = SafetyState.DISARMED
+        self._lock = threading.RLock()
+        self.events: list[SafetyEvent] = []
+        self.invalid_actions = 0
+        self.clamped_setpoints = 0
+        self.emcy_received: list[tuple[str, int, str]] = []  # (node, code, description)
+        self._track_cmd = np.zeros(2)
+
+    # -- state ------------------------------------------------------------------
+    @property
+    def state(self) -> SafetyState:
+        return self._state
+
+    @property
+    def stopped(self) -> bool:
+        return self._state in STOPPED
+
+    @property
+    def armed(self) -> bool:
+        return self._state == SafetyState.ARMED
+
+    def _transition(self, state: SafetyState, reason: str, node: str | None = None) -> None:
+        previous = self._state
+        if state == previous:
+            return
+        self._state = state
+        event = SafetyEvent(time.monotonic(), previous, state, reason, node)
+        self.events.append(event)
+        level = logging.WARNING if state in STOPPED else logging.INFO
+        logger.log(level, "safety: %s -> %s%s: %s", previous.value, state.value, f" [{node}]" if node else "", reason)
+
+    def arm(self, problems: list[str] | None = None) -> None:
+        """Allow the drives to be enabled; refused while stopped or while ``problems`` exist."""
+        with self._lock:
+            reasons = list(problems or [])
+            if self.stopped:
+                reasons.insert(0, f"latched {self._state.value} (call reset() first)")
+            if reasons:
+                raise ArmingError(reasons)
+            self._track_cmd[:] = 0.0
+            self._transition(SafetyState.ARMED, "armed")
+
+    def disarm(self, reason: str = "disarm requested") -> None:
+        with self._lock:
+            if not self.stopped:
+                self._transition(SafetyState.DISARMED, reason)
+
+    def estop(self, reason: str = "e-stop") -> None:
+        """Emergency stop from any thread (signal handler, e-stop input)."""
+        self.trip(SafetyState.ESTOP, reason)
+
+    def trip(self, state: SafetyState, reason: str, node: str | None = None) -> None:
+        """Go to a stop state; a more severe one replaces a less severe one."""
+        with self._lock:
+            if _SEVERITY[state] > _SEVERITY[self._state] or (self._state not in STOPPED and state in STOPPED):
+                self._transition(state, reason, node)
+
+    def reset(self, reason: str = "reset") -> None:
+        """Leave a latched stop for DISARMED (the drives' faults are reset by the controller)."""
+        with self._lock:
+            if self.stopped:
+                self._transition(SafetyState.DISARMED, reason)
+
+    # -- checks (every cycle) ---------------------------------------------------------
+    def problems(self, now: float, health: list[NodeHealth], drives: dict[str, DriveSample]) -> list[tuple[str, str]]:
+        """What is wrong right now: [(node, reason)], empty when all is well."""
+        t = self.config.timing
+        out: list[tuple[str, str]] = []
+        for h in health:
+            age = now - h.heartbeat_time
+            if age > t.heartbeat_timeout:
+                out.append((h.name, f"heartbeat lost ({'never seen' if math.isinf(age) else f'{age * 1000:.0f} ms old'}, timeout {t.heartbeat_timeout * 1000:.0f} ms)"))
+            elif h.nmt_state is not None and h.nmt_state != p.NMT_OPERATIONAL:
+                out.append((h.name, f"NMT state 0x{h.nmt_state:02X}, not OPERATIONAL"))
+            for cob, period in (h.tpdo_periods or {}).items():
+                last = (h.tpdo_times or {}).get(cob, -math.inf)
+                limit = max(t.tpdo_timeout_cycles * period, t.tpdo_timeout_cycles * t.period)
+                if now - last > limit:
+                    what = "never received" if math.isinf(last) else f"{(now - last) * 1000:.0f} ms old"
+                    out.append((h.name, f"TPDO 0x{cob:03X} stale ({what}, timeout {limit * 1000:.0f} ms)"))
+        for name, s in drives.items():
+            if s.state == p.FAULT or s.state == p.FAULT_REACTION_ACTIVE:
+                out.append((name, f"drive in {s.state}"))
+        return out
+
+    def check(self, now: float, health: list[NodeHealth], drives: dict[str, DriveSample], emcy: list[tuple[str, int, str]]) -> list[tuple[str, str]]:
+        """Act on EMCYs, faults and staleness; returns the current problems."""
+        with self._lock:
+            for node, code, desc in emcy:
+                self.emcy_received.append((node, code, desc))
+                if code & 0xFF00:
+                    self.trip(SafetyState.FAULT, f"EMCY 0x{code:04X} ({desc})", node)
+                else:
+                    logger.info("safety: %s cleared its error (EMCY 0x0000)", node)
+            found = self.problems(now, health, drives)
+            if self._state == SafetyState.ARMED and found:
+                node, reason = found[0]
+                faulted = [(n, r) for n, r in found if r.startswith("drive in FAULT")]
+                if faulted:
+                    self.trip(SafetyState.FAULT, faulted[0][1], faulted[0][0])
+                else:
+                    self.trip(SafetyState.QUICK_STOP, reason, node)
+            return found
+
+    def drive_left_enabled(self, name: str, state: str) -> None:
+        """An enabled drive reported another state while armed."""
+        if self._state == SafetyState.ARMED:
+            kind = SafetyState.FAULT if state in (p.FAULT, p.FAULT_REACTION_ACTIVE) else SafetyState.QUICK_STOP
+            self.trip(kind, f"drive left OPERATION ENABLED: {state}", name)
+
+    # -- filters (before sending) ---------------------------------------------------
+    def sanitize_action(self, action: object, hold: np.ndarray) -> tuple[np.ndarray, str | None]:
+        """The action to use and, if it was replaced by ``hold``, why."""
+        try:
+            a = np.asarray(action, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            a = None
+        why = None
+        if a is None or a.shape != hold.shape:
+            why = f"shape {None if a is None else a.shape}, expected {hold.shape}"
+        elif not np.all(np.isfinite(a)):
+            why = "non-finite values"
+        elif np.max(np.abs(a)) > 1.0 + self.config.safety.action_tolerance:
+            why = f"out of range (max |a| = {float(np.max(np.abs(a))):.3g})"
+        if why is not None:
+            self.invalid_actions += 1
+            if self.invalid_actions == 1 or self.invalid_actions % 100 == 0:
+                logger.warning("safety: invalid action replaced by hold (%d so far): %s", self.invalid_actions, why)
+            return hold.astype(np.float32).copy(), why
+        return np.clip(a, -1.0, 1.0).astype(np.float32), None
+
+    def limit_flippers(self, position: list[float] | np.ndarray, torque_limit: float) -> tuple[np.ndarray, float]:
+        """Clip set-points to the soft joint limits and the torque limit to the robot's range."""
+        f = self.robot.flipper
+        pos = np.asarray(position, dtype=float)
+        clipped = np.clip(pos, f.soft_lower_limit, f.soft_upper_limit)
+        if not math.isfinite(torque_limit):
+            torque_limit = f.min_torque
+        tl = min(max(torque_limit, f.min_torque), f.max_torque)
+        if np.any(clipped != pos) or tl != torque_limit or not np.all(np.isfinite(pos)):
+            self.clamped_setpoints += 1
+        return np.nan_to_num(clipped, nan=0.0), tl
+
+    def limit_tracks(self, left: float, right: float, dt: float) -> np.ndarray:
+        """Clip to +-max_speed and ramp at max_acceleration; returns the belt speed targets."""
+        tr = self.robot.track
+        want = np.clip(np.nan_to_num(np.array([left, right], dtype=float)), -tr.max_speed, tr.max_speed)
+        dv = tr.max_acceleration * dt
+        self._track_cmd += np.clip(want - self._track_cmd, -dv, dv)
+        return self._track_cmd.copy()
+
+    def reset_tracks(self, velocity: np.ndarray | None = None) -> None:
+        self._track_cmd = np.zeros(2) if velocity is None else np.asarray(velocity, dtype=float).copy()

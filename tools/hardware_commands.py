@@ -1,0 +1,205 @@
+"""`flipper deploy` and `flipper virtual-robot`.
+
+Wire into the main CLI with ``register(subparsers)``; every subcommand sets
+``func`` (``args.func(args) -> int`` exit status).  Standalone:
+``python -m flipperctl.tools.hardware_commands deploy --help``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+DEPLOY_EPILOG = """\
+examples:
+  flipper deploy --policy hold --duration 10                      # virtual robot, in-process
+  flipper deploy --policy runs/best/policy --interface socketcan --channel can0 --log run.blf --telemetry run.csv
+  flipper deploy --policy sweep --duration 30 --json report.json --log run.asc
+
+exit status: 0 ran and stopped cleanly; 1 the safety supervisor stopped the robot;
+2 bring-up or configuration failed.  Ctrl-C (SIGINT) or SIGTERM ends the run with a
+controlled stop (tracks ramp down, flippers hold, drives disabled)."""
+
+VIRTUAL_EPILOG = """\
+python-can's `virtual` interface reaches only the process that opened it, so
+`flipper virtual-robot --interface virtual` is only useful for checking that the
+devices start; to run a controller in another process use a kernel bus, e.g.
+  sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0
+  flipper virtual-robot --interface socketcan --channel vcan0 &
+  flipper deploy --interface socketcan --channel vcan0 --no-virtual-robot --policy hold
+`flipper deploy --interface virtual` starts the virtual robot in its own process."""
+
+
+def _common_bus_options(p: argparse.ArgumentParser, default_interface: str = "virtual") -> None:
+    g = p.add_argument_group("CAN bus")
+    g.add_argument("--interface", default=default_interface,
+                   help=f"python-can interface name: socketcan on the robot, virtual in-process (default: {default_interface})")
+    g.add_argument("--channel", default="flipper0", help="python-can channel, e.g. can0 for socketcan (default: flipper0)")
+    g.add_argument("--bitrate", type=int, default=1_000_000,
+                   help="bit/s; socketcan takes the bitrate from `ip link` and ignores this (default: 1000000)")
+    g.add_argument("--config", type=Path, metavar="JSON",
+                   help='hardware configuration overrides as nested JSON, e.g. {"nodes": {"imu": 11}, "timing": {"heartbeat_period": 0.05}}; '
+                        "--interface/--channel/--bitrate win over the file")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-v info, -vv debug)")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the `deploy` and `virtual-robot` subcommands to a subparsers object."""
+    d = subparsers.add_parser(
+        "deploy", help="run a policy on the robot (or the virtual robot) over CAN",
+        description="Run a flipper policy on the robot over CANopen: configure the drives and the IMU, enable the "
+                    "drives, run the control loop at the cycle rate (the policy at its control rate), then stop and "
+                    "disable everything. Reports period jitter, overruns, TPDO-to-RPDO latency, bus load and every "
+                    "safety event.",
+        epilog=DEPLOY_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    d.add_argument("--policy", default="hold", metavar="PATH|hold|sweep",
+                   help="an exported policy (loaded with flipperctl.policies.runtime.load_policy), or a built-in: "
+                        "hold (keep the flippers where they are) or sweep (slow sine on all flippers) (default: hold)")
+    _common_bus_options(d)
+    d.add_argument("--duration", type=float, metavar="S",
+                   help="seconds to run; default: until Ctrl-C / SIGTERM (10 s with the in-process virtual robot)")
+    d.add_argument("--speed", type=float, default=0.0, metavar="M/S",
+                   help="operator forward speed for the tracks, with heading hold as in the simulator (default: 0, tracks still)")
+    d.add_argument("--log", type=Path, metavar="FILE",
+                   help="record every CAN frame sent and received; the format follows the suffix: .blf, .asc, .log (candump), "
+                        ".csv, .trc, .mf4 (python-can writers; readable by can_logconvert and cantools)")
+    d.add_argument("--telemetry", type=Path, metavar="FILE", help="one record per cycle of states and commands: .csv or .jsonl")
+    d.add_argument("--json", type=Path, metavar="OUT", help="write the run report (timing, bus, safety events) as JSON")
+    vr = d.add_mutually_exclusive_group()
+    vr.add_argument("--virtual-robot", dest="virtual_robot", action="store_true", default=None,
+                    help="start the virtual robot in this process on the same channel (default when --interface virtual)")
+    vr.add_argument("--no-virtual-robot", dest="virtual_robot", action="store_false",
+                    help="do not start it: real devices, or a virtual robot in another process on a kernel bus")
+    d.add_argument("--robot-mode", choices=("realtime", "lockstep"), default="realtime",
+                   help="clock of the in-process virtual robot's plant: realtime advances with the wall clock, lockstep one "
+                        "cycle per SYNC (default: realtime)")
+    d.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="run the loop under SCHED_FIFO priority N (1-99; needs CAP_SYS_NICE); 0 keeps normal scheduling (default: 0)")
+    d.set_defaults(func=deploy_main)
+
+    v = subparsers.add_parser(
+        "virtual-robot", help="start the virtual robot (CiA 402 drives + IMU) on a CAN channel",
+        description="Start six virtual CiA 402 drives and a virtual IMU, backed by the default numpy plant, on a python-can "
+                    "channel, and keep them running until Ctrl-C or --duration.",
+        epilog=VIRTUAL_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _common_bus_options(v)
+    v.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime",
+                   help="plant clock: realtime (wall clock) or lockstep (one cycle per SYNC) (default: realtime)")
+    v.add_argument("--duration", type=float, metavar="S", help="seconds to run (default: until Ctrl-C / SIGTERM)")
+    v.set_defaults(func=virtual_robot_main)
+
+
+# -- implementations ------------------------------------------------------------------
+def _logging(verbose: int) -> None:
+    level = logging.WARNING if verbose <= 0 else logging.INFO if verbose == 1 else logging.DEBUG
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if verbose < 2:
+        logging.getLogger("canopen").setLevel(logging.WARNING)
+
+
+def _config(args: argparse.Namespace):
+    from ..hardware.config import HardwareConfig
+
+    base = HardwareConfig()
+    if args.config is not None:
+        base = HardwareConfig.from_dict(json.loads(args.config.read_text()))
+    return base.with_bus(interface=args.interface, channel=args.channel, bitrate=args.bitrate).validate()
+
+
+def load_policy_arg(spec: str) -> Any:
+    """Built-in name, or an exported policy path (the inference runtime is imported only here)."""
+    from ..hardware.policy import BUILTIN
+
+    if spec in BUILTIN:
+        return BUILTIN[spec]()
+    from ..policies.runtime import load_policy  # lazy: only for a file
+
+    return load_policy(spec)
+
+
+def _stop_on_signals(stop: threading.Event) -> None:
+    def handler(signum: int, frame: Any) -> None:
+        stop.set()
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+
+
+def deploy_main(args: argparse.Namespace) -> int:
+    from ..hardware.deploy import deploy
+    from ..hardware.errors import HardwareError
+    from ..hardware.timing import set_realtime_priority
+
+    _logging(args.verbose)
+    try:
+        config = _config(args)
+        policy = load_policy_arg(args.policy)
+    except (HardwareError, ValueError, OSError) as exc:
+        print(f"flipper deploy: {exc}", file=sys.stderr)
+        return 2
+    virtual = args.virtual_robot if args.virtual_robot is not None else config.bus.interface == "virtual"
+    duration = args.duration if args.duration is not None else (10.0 if virtual and config.bus.interface == "virtual" else None)
+    stop = threading.Event()
+    _stop_on_signals(stop)
+    if args.rt_priority:
+        set_realtime_priority(args.rt_priority)
+    try:
+        report = deploy(config, policy, duration=duration, speed=args.speed, can_log=args.log, telemetry=args.telemetry,
+                        virtual_robot=virtual, robot_mode=args.robot_mode, stop=stop)
+    except HardwareError as exc:
+        print(f"flipper deploy: {exc}", file=sys.stderr)
+        return 2
+    text = json.dumps(report, indent=2, default=str)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(text + "\n")
+    t, b = report["timing"], report["bus"]
+    print(f"cycles {t['cycles']}  jitter p50/p99 {t['jitter_p50_ms']:.3f}/{t['jitter_p99_ms']:.3f} ms  overruns {t['overruns']}  "
+          f"TPDO->RPDO p99 {t['latency_p99_ms']:.3f} ms  bus load {100 * b['load_nominal']:.1f}% "
+          f"({100 * b['load_worst_case']:.1f}% worst-case stuffing)  safety {report['final_safety_state']}")
+    for e in report["safety"]["events"]:
+        print(f"  safety {e['from']} -> {e['to']}{' [' + e['node'] + ']' if e['node'] else ''}: {e['reason']}")
+    return 0 if report["ok"] else 1
+
+
+def virtual_robot_main(args: argparse.Namespace) -> int:
+    from ..hardware.errors import HardwareError
+    from ..hardware.virtual import VirtualRobot
+
+    _logging(max(args.verbose, 1))
+    try:
+        config = _config(args)
+    except (HardwareError, ValueError, OSError) as exc:
+        print(f"flipper virtual-robot: {exc}", file=sys.stderr)
+        return 2
+    if config.bus.interface == "virtual":
+        print("note: the virtual interface is in-process only; no other process can reach this robot", file=sys.stderr)
+    stop = threading.Event()
+    _stop_on_signals(stop)
+    with VirtualRobot(config.bus.interface, config.bus.channel, mode=args.mode, config=config) as robot:
+        print(f"virtual robot on {config.bus.interface}/{config.bus.channel}: drives "
+              + ", ".join(f"{n}={d.node_id}" for n, d in robot.drives.items()) + f", imu={robot.imu.node_id}; Ctrl-C stops")
+        end = time.monotonic() + args.duration if args.duration is not None else None
+        while not stop.is_set() and (end is None or time.monotonic() < end):
+            stop.wait(0.1)
+        print(f"stopping after {robot.sync_count} SYNCs")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="flipper", description="flipperctl hardware commands")
+    register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
