@@ -1,0 +1,144 @@
+"""The simulator behind the virtual CAN devices.
+
+SimPlant implements the hardware layer's Plant interface with the pybullet
+world: each drive's position, velocity and torque and the IMU's readings come
+from the simulated robot, and the set-points the drives receive move it.
+SimPerception hands the simulator's heightmap to the controller through the
+hardware layer's PerceptionSource interface, as a real robot's mapping
+pipeline would.  The arrow points from the simulator to the hardware layer's
+interfaces; the hardware layer never imports this module.
+
+A SimPlant builds its course, randomisation and start pose through
+FlipperEnv.reset with the same seed as a simulator-only evaluation, so the two
+can be compared episode by episode.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from ..hardware.perception import PerceptionSource
+from ..hardware.virtual.plant import Plant, PlantCommand
+from ..onboard.state import SensorReading
+from .env import FlipperEnv
+
+
+class SimPlant(Plant):
+    """pybullet physics as the plant of the virtual robot."""
+
+    def __init__(self, terrain: str = "mixed", difficulty=(0.0, 1.0), seed: int = 0, config: dict | None = None, randomize: bool | None = None) -> None:
+        d = (difficulty, difficulty) if isinstance(difficulty, (int, float)) else tuple(difficulty)
+        self.env = FlipperEnv(config=config or {}, terrain=terrain, difficulty=d, randomize=randomize)
+        self.seed = seed
+        self.world = self.env.world
+        self.physics_dt = self.env.physics_dt
+        self._time_debt = 0.0
+        self._queue: deque = deque()
+        self.time = 0.0
+        self.reset()
+
+    # -- Plant ------------------------------------------------------------------
+    def reset(self, flipper_position: np.ndarray | None = None) -> SensorReading:
+        """A fresh episode for ``self.seed``: course, randomisation, start pose.
+
+        The start pose is the one FlipperEnv.reset draws for this seed (so a
+        simulator-only run with the same seed starts identically);
+        ``flipper_position`` overrides the flipper angles.
+        """
+        _, info = self.env.reset(seed=self.seed)
+        self.info = info
+        if flipper_position is not None:
+            self.world.reset_robot(np.asarray(flipper_position, dtype=float))
+        st = self.world.true_state()
+        self.start_x = float(st.position[0])
+        self._best_x, self._last_progress, self.time = self.start_x, 0.0, 0.0
+        self._time_debt = 0.0
+        self._queue.clear()
+        self._latency_steps = int(round(self.env.sample.latency / self.physics_dt))
+        self.command = PlantCommand(flipper_position=st.flipper_position.copy())
+        self.trace: list[dict] = []
+        self._tipped = False
+        return self.read()
+
+    def apply(self, command: PlantCommand) -> None:
+        # Actuation latency (a randomisation term; the shifted plant has 60 ms)
+        # acts behind the drives, as a slow motor controller would.
+        self._queue.append((self._latency_steps, command))
+
+    def step(self, dt: float) -> None:
+        self._time_debt += dt
+        w = self.world
+        while self._time_debt >= 0.5 * self.physics_dt:
+            self._time_debt -= self.physics_dt
+            q = self._queue
+            for i in range(len(q)):
+                q[i] = (q[i][0] - 1, q[i][1])
+            while q and q[0][0] < 0:
+                self.command = q.popleft()[1]
+            c = self.command
+            limit = np.asarray(c.flipper_torque_limit, dtype=float) * self.env.sample.compliance_scale
+            w.set_flipper_setpoints(c.flipper_position.tolist(), c.flipper_velocity.tolist(), limit.tolist())
+            w.set_track_speeds(float(c.track_velocity[0]), float(c.track_velocity[1]))
+            w.step()
+            self.time += self.physics_dt
+        self._bookkeeping()
+
+    def read(self) -> SensorReading:
+        return self.env.sensors.read(self.env.np_random)
+
+    def close(self) -> None:
+        self.env.close()
+
+    # -- ground truth for evaluation ------------------------------------------------
+    def _bookkeeping(self) -> None:
+        st = self.world.true_state()
+        x = float(st.position[0])
+        if x > self._best_x + 0.05:
+            self._best_x, self._last_progress = x, self.time
+        task = self.env.config.task
+        roll, pitch = float(st.rpy[0]), float(st.rpy[1])
+        up = float(self.world.rotation()[2, 2])
+        if abs(roll) > task.tip_roll or abs(pitch) > task.tip_pitch or up < 0.0:
+            self._tipped = True
+        self.last_state = st
+
+    def status(self) -> dict:
+        """Where the episode stands, judged exactly as FlipperEnv judges it."""
+        st = self.last_state if hasattr(self, "last_state") else self.world.true_state()
+        x = float(st.position[0])
+        goal = x >= self.env.course.goal_x
+        stuck = (self.time - self._last_progress) > self.env.config.task.stuck_seconds
+        return {
+            "x": x,
+            "time": self.time,
+            "goal_reached": bool(goal),
+            "tipped": self._tipped,
+            "stuck": bool(stuck),
+            "done": bool(goal or self._tipped or stuck),
+            "roll": float(st.rpy[0]),
+            "pitch": float(st.rpy[1]),
+            "flipper_position": st.flipper_position.copy(),
+            "goal_x": self.env.course.goal_x,
+            "terrain": self.env.course.name,
+            "difficulty": self.info["difficulty"],
+            "speed_command": self.info["speed_command"],
+        }
+
+
+class SimPerception(PerceptionSource):
+    """The simulator's heightmap, refreshed at the mapping rate of the sensor config."""
+
+    def __init__(self, plant: SimPlant) -> None:
+        self.plant = plant
+        self.period = 1.0 / plant.env.config.sensors.heightmap_hz
+        self._map: np.ndarray | None = None
+        self._at = -1e9
+
+    def heightmap(self) -> np.ndarray | None:
+        t = self.plant.time
+        if self._map is None or t - self._at >= self.period - 1e-9:
+            self._map = self.plant.env.sensors.heightmap(self.plant.env.np_random)
+            self._at = t
+        return self._map

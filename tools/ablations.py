@@ -1,0 +1,121 @@
+"""Ablations (issue 3, section 6), a script: same budget per run, 3 seeds each.
+
+1. reward: sparse vs dense vs shaped (domain randomisation on), evaluated on `nominal`;
+2. randomisation: on vs off (dense reward), evaluated on `shifted`.
+
+The dense + randomisation-on runs serve both ablations.  Runs go two at a time
+(one core each).  Results: runs/ablations/results.json, a markdown table and two
+plots (written where --report points).
+
+    python -m flipperctl.tools.ablations --timesteps 60000 --episodes 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+REWARDS = ("sparse", "dense", "shaped")
+
+
+def _train(name: str, reward: str, seed: int, randomize: bool, timesteps: int, root: Path, algo: str) -> Path:
+    out = root / name
+    if (out / "final_model.zip").exists():
+        return out
+    cmd = [sys.executable, "-m", "flipperctl.tools.cli", "train", "--algo", algo, "--reward", reward, "--seed", str(seed),
+           "--timesteps", str(timesteps), "--out", str(out), "--n-envs", "1", "--no-progress", "--resume", "--max-minutes", "600"]
+    if not randomize:
+        cmd.append("--no-randomization")
+    with open(root / f"{name}.log", "a") as log:
+        subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, check=True)
+    return out
+
+
+def _evaluate(run: Path, suite: str, episodes: int) -> dict:
+    export = run / "export"
+    subprocess.run([sys.executable, "-m", "flipperctl.tools.cli", "export", "--run", str(run), "--out", str(export)], check=True, capture_output=True)
+    out = run / f"eval_{suite}.json"
+    if not out.exists():
+        subprocess.run([sys.executable, "-m", "flipperctl.tools.cli", "eval", "--policy", str(export), "--suite", suite,
+                        "--episodes", str(episodes), "--json", str(out)], check=True, capture_output=True)
+    return json.loads(out.read_text())["summary"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--algo", default="td3", choices=["td3", "a2c"])
+    ap.add_argument("--timesteps", type=int, default=60_000, help="budget per run (default: 60000)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--episodes", type=int, default=20, help="evaluation episodes per run (default: 20)")
+    ap.add_argument("--root", default="runs/ablations")
+    ap.add_argument("--report", default="docs/ablations", help="folder for the table and plots")
+    args = ap.parse_args(argv)
+    root = Path(args.root)
+    root.mkdir(parents=True, exist_ok=True)
+    jobs = []
+    for seed in args.seeds:
+        for reward in REWARDS:
+            jobs.append((f"{args.algo}_{reward}_dr_s{seed}", reward, seed, True))
+        jobs.append((f"{args.algo}_dense_nodr_s{seed}", "dense", seed, False))
+    t0 = time.time()
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        runs = dict(zip([j[0] for j in jobs], pool.map(lambda j: _train(*j, args.timesteps, root, args.algo), jobs)))
+    print(f"trained {len(runs)} runs in {time.time() - t0:.0f} s")
+    results = {"algo": args.algo, "timesteps": args.timesteps, "seeds": args.seeds, "episodes": args.episodes, "reward": {}, "randomization": {}}
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        nominal = dict(zip(runs, pool.map(lambda n: _evaluate(runs[n], "nominal", args.episodes) if "_dr_" in n else None, runs)))
+        shifted = dict(zip(runs, pool.map(lambda n: _evaluate(runs[n], "shifted", args.episodes) if "dense" in n else None, runs)))
+    for reward in REWARDS:
+        results["reward"][reward] = [nominal[f"{args.algo}_{reward}_dr_s{s}"]["success_rate"] for s in args.seeds]
+    for label, tag in (("on", "dr"), ("off", "nodr")):
+        results["randomization"][label] = [shifted[f"{args.algo}_dense_{tag}_s{s}"]["success_rate"] for s in args.seeds]
+    (root / "results.json").write_text(json.dumps(results, indent=1))
+    report = Path(args.report)
+    report.mkdir(parents=True, exist_ok=True)
+    (report / "ablations.md").write_text(table(results))
+    plot(results, report)
+    print(table(results))
+    return 0
+
+
+def table(results: dict) -> str:
+    lines = [f"{results['algo'].upper()}, {results['timesteps']} steps per run, seeds {results['seeds']}, {results['episodes']} evaluation episodes per run.", ""]
+    lines += ["| reward (randomisation on), `nominal` | success per seed | mean |", "|---|---|---|"]
+    for k, v in results["reward"].items():
+        lines.append(f"| {k} | {', '.join(f'{100 * x:.0f}%' for x in v)} | {100 * np.mean(v):.0f}% |")
+    lines += ["", "| randomisation (dense reward), `shifted` | success per seed | mean |", "|---|---|---|"]
+    for k, v in results["randomization"].items():
+        lines.append(f"| {k} | {', '.join(f'{100 * x:.0f}%' for x in v)} | {100 * np.mean(v):.0f}% |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(results: dict, folder: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    for key, title, fname in (("reward", "reward preset, evaluated on nominal", "ablation_reward.png"), ("randomization", "domain randomisation, evaluated on shifted", "ablation_randomization.png")):
+        data = results[key]
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        names = list(data)
+        ax.bar(names, [100 * np.mean(data[n]) for n in names], color="C0", alpha=0.6)
+        for i, n in enumerate(names):
+            ax.plot([i] * len(data[n]), [100 * v for v in data[n]], "ko")
+        ax.set_ylabel("success (%)")
+        ax.set_ylim(0, 105)
+        ax.set_title(f"{results['algo'].upper()}: {title}", fontsize=10)
+        fig.tight_layout()
+        fig.savefig(folder / fname, dpi=110)
+        plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
