@@ -34,6 +34,7 @@ class BaselineController:
         self.builder = builder
         self.mapping = mapping
         self.control_hz = control_hz
+        self.heightmap_spec = builder.heightmap
         spec: HeightmapSpec = builder.heightmap
         gx, gy = spec.cell_centres()
         self._x = gx[:, 0]  # forward position of each heightmap row

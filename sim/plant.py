@@ -54,6 +54,7 @@ class SimPlant(Plant):
         st = self.world.true_state()
         self.start_x = float(st.position[0])
         self._best_x, self._last_progress, self.time = self.start_x, 0.0, 0.0
+        self.episode_start = 0.0
         self._time_debt = 0.0
         self._queue.clear()
         self._latency_steps = int(round(self.env.sample.latency / self.physics_dt))
@@ -104,6 +105,12 @@ class SimPlant(Plant):
             self._tipped = True
         self.last_state = st
 
+    def begin_episode(self) -> None:
+        """Start the episode clock now (after the controller's bring-up)."""
+        self.episode_start = self.time
+        self._last_progress = self.time
+        self._best_x = float(self.world.true_state().position[0])
+
     def status(self) -> dict:
         """Where the episode stands, judged exactly as FlipperEnv judges it."""
         st = self.last_state if hasattr(self, "last_state") else self.world.true_state()
@@ -112,7 +119,7 @@ class SimPlant(Plant):
         stuck = (self.time - self._last_progress) > self.env.config.task.stuck_seconds
         return {
             "x": x,
-            "time": self.time,
+            "time": self.time - self.episode_start,
             "goal_reached": bool(goal),
             "tipped": self._tipped,
             "stuck": bool(stuck),
