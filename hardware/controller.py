@@ -332,7 +332,8 @@ class FlipperController:
         self.supervisor.disarm(reason)
         self._policy_running = False
         deadline = time.monotonic() + self.config.timing.bring_up_timeout
-        while any(d.sample.state not in (p.SWITCH_ON_DISABLED, p.FAULT) for d in self.drives.values()):
+        stale = self.config.timing.tpdo_timeout_cycles * self.config.timing.period
+        while any(d.sample.state not in (p.SWITCH_ON_DISABLED, p.FAULT) and time.monotonic() - d.sample.time < stale for d in self.drives.values()):
             self._cycle()
             self._pace()
             if time.monotonic() > deadline:

@@ -202,9 +202,7 @@ class SafetySupervisor:
         f = self.robot.flipper
         pos = np.asarray(position, dtype=float)
         clipped = np.clip(pos, f.soft_lower_limit, f.soft_upper_limit)
-        if not math.isfinite(torque_limit):
-            torque_limit = f.min_torque
-        tl = min(max(torque_limit, f.min_torque), f.max_torque)
+        tl = min(max(torque_limit, f.min_torque), f.max_torque) if math.isfinite(torque_limit) else f.min_torque
         if np.any(clipped != pos) or tl != torque_limit or not np.all(np.isfinite(pos)):
             self.clamped_setpoints += 1
         return np.nan_to_num(clipped, nan=0.0), tl

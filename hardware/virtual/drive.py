@@ -23,6 +23,7 @@ the torque limit 0x6072.
 from __future__ import annotations
 
 import logging
+import time
 
 import numpy as np
 from canopen.sdo import SdoAbortedError
@@ -60,8 +61,9 @@ class VirtualDrive(VirtualNode):
             raise ValueError(f"kind must be 'flipper' or 'track', got {kind!r}")
         self.kind, self.index, self.units, self.period = kind, index, units, period
         self.state = p.NOT_READY_TO_SWITCH_ON
+        self.state_times: list[tuple[float, str]] = []  # (monotonic time, state) of every change
         self.fault_code = 0
-        self.faults: list[tuple[int, str]] = []  # (EMCY code, why) in order
+        self.faults: list[tuple[int, str, float]] = []  # (EMCY code, why, monotonic time) in order
         self._factory()
         self._reset_process()
         self.state = p.SWITCH_ON_DISABLED  # transition 1 after self-test
@@ -210,6 +212,13 @@ class VirtualDrive(VirtualNode):
             if state not in _POWERED:
                 self._brake_pos = self.position
             self.state = state
+            self.state_times.append((time.monotonic(), state))
+
+    def release_brake(self) -> None:
+        """The plant moved under the drive (a reset): brake and demand follow the new pose."""
+        self._brake_pos = None
+        if self.state in _POWERED:
+            self._demand_pos = self.position
 
     def _enable(self) -> None:
         if self.mode not in (p.Mode.CYCLIC_SYNCHRONOUS_POSITION, p.Mode.CYCLIC_SYNCHRONOUS_VELOCITY):
@@ -229,7 +238,7 @@ class VirtualDrive(VirtualNode):
         if self.state == p.FAULT:
             return
         logger.info("%s (node %d): fault 0x%04X: %s", self.name, self.node_id, code, why)
-        self.faults.append((code, why))
+        self.faults.append((code, why, time.monotonic()))
         self.fault_code = code
         self._set_state(p.FAULT, why)
         self.emcy(code, register, why.encode()[:5])

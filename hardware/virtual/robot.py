@@ -151,6 +151,14 @@ class VirtualRobot:
         """Hold it to read or change devices and plant consistently from another thread."""
         return self._lock
 
+    def reset_plant(self, flipper_position: np.ndarray | None = None) -> None:
+        """Reset the plant (a new episode) and let every drive's brake hold the new pose."""
+        with self._lock:
+            self._sample(self.plant.reset(flipper_position))
+            self._prev_track_velocity = np.zeros(2)
+            for d in self.drives.values():
+                d.release_brake()
+
     def quiesce(self) -> None:
         """Stop every heartbeat and PDO (a robot whose nodes all went silent)."""
         with self._lock:
