@@ -178,12 +178,21 @@ class CanRecorder(can.Listener):
         self.path = path
         self.writer = can.Logger(str(path))
         self.frames = 0
+        self._last_channel: object = None
+        self._channel_ok = True
         self._lock = threading.Lock()
         self._closed = False
 
     def on_message_received(self, msg: can.Message) -> None:
         with self._lock:
             if not self._closed:
+                if msg.channel is not None and msg.channel != self._last_channel:
+                    self._last_channel = msg.channel
+                    number = can.util.channel2int(msg.channel)
+                    # BLF/ASC store a channel number; a name like "vcan_test_1712..." would overflow it.
+                    self._channel_ok = number is None or 0 <= number < 255
+                if not self._channel_ok:
+                    msg.channel = None  # this message object is ours (each receiver gets its own)
                 self.writer(msg)
                 self.frames += 1
 

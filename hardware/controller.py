@@ -188,6 +188,7 @@ class FlipperController:
         self._hold: np.ndarray | None = None
         self._fault_reset_phase = 0
         self._t0 = time.monotonic()
+        self._sync_time = self._t0
 
     # -- devices --------------------------------------------------------------
     @property
@@ -273,7 +274,7 @@ class FlipperController:
         deadline = time.monotonic() + self.config.timing.bring_up_timeout
         while True:
             self._cycle()
-            found = self.supervisor.problems(time.monotonic(), [d.health for d in self.devices], self._samples())
+            found = self.supervisor.problems(time.monotonic(), [d.health for d in self.devices], self._samples(), self._sync_time)
             if not found:
                 break
             if time.monotonic() > deadline:
@@ -295,7 +296,7 @@ class FlipperController:
         self.supervisor.reset_tracks()
         self._enabled.clear()
         self._hold = None
-        found = self.supervisor.problems(time.monotonic(), [d.health for d in self.devices], self._samples())
+        found = self.supervisor.problems(time.monotonic(), [d.health for d in self.devices], self._samples(), self._sync_time)
         self.supervisor.arm([f"{n}: {why}" for n, why in found])
         deadline = time.monotonic() + self.config.timing.bring_up_timeout
         while len(self._enabled) < len(self.drives):
@@ -455,8 +456,11 @@ class FlipperController:
         t = self.config.timing
         t0 = time.perf_counter()
         self._sync.begin(time.time())
+        self._sync_time = time.monotonic()
         net.sync.transmit()
-        if not self._sync.wait(t.tpdo_wait):
+        # Back to back (lockstep tests) there is no deadline to keep: wait for the
+        # TPDOs long enough that a busy machine cannot change the outcome.
+        if not self._sync.wait(t.tpdo_wait if self.realtime else max(t.tpdo_wait, 0.1)):
             self.timing.tpdo_timeouts += 1
         # -- read
         now = time.monotonic()
@@ -478,7 +482,7 @@ class FlipperController:
                 e = d.emcy.popleft()
                 emcy.append((d.name, e.code, e.get_desc()))
         sup = self.supervisor
-        sup.check(now, [d.health for d in self.devices], samples, emcy)
+        sup.check(now, [d.health for d in self.devices], samples, emcy, self._sync_time)
         for name in list(self._enabled):
             if samples[name].state != p.OPERATION_ENABLED:
                 sup.drive_left_enabled(name, samples[name].state)

@@ -13,7 +13,6 @@ import abc
 import logging
 import math
 import struct
-import threading
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -104,9 +103,23 @@ class CanopenDevice(Device):
         self.emcy.append(entry)
 
     def _on_tpdo_map(self, pdo_map: canopen.pdo.PdoMap) -> None:
-        self.health.tpdo_times[pdo_map.cob_id] = time.monotonic()  # type: ignore[index]
+        """A TPDO arrived (canopen stored it in the map): decode and check it here, so
+        that the cycle only ever sees plausible values; drop and count the rest."""
+        now = time.monotonic()
+        try:
+            ok = self._accept(pdo_map.cob_id, pdo_map.data, now)
+        except struct.error:
+            ok = False
+        if not ok:
+            self.implausible += 1
+            return
+        self.health.tpdo_times[pdo_map.cob_id] = now  # type: ignore[index]
         if self._tpdo_callback is not None:
             self._tpdo_callback(pdo_map.cob_id, pdo_map.timestamp or 0.0)
+
+    def _accept(self, cob_id: int, data: bytes, now: float) -> bool:
+        """Decode one TPDO; False if its values are implausible (receive thread)."""
+        return True
 
     # -- configure helpers -----------------------------------------------------------
     def _sdo(self, index: int, sub: int | None, value: int | None = None) -> int:
@@ -189,6 +202,8 @@ class Drive(CanopenDevice):
         self.units = DriveUnits(counts, config.robot.flipper.max_torque if kind == "flipper" else u.track_rated_torque)
         self.sample = DriveSample()
         self._limits = _plausible(config.robot, config.safety, kind)
+        self._latest1: tuple[int, str, float, float, float] = (0, p.UNKNOWN, 0.0, 0.0, -math.inf)
+        self._latest2: tuple[float, float] = (0.0, -math.inf)
 
     def configure(self) -> None:
         r, t = self.config.robot, self.config.timing
@@ -230,36 +245,39 @@ class Drive(CanopenDevice):
         self._sdo(p.CONSUMER_HEARTBEAT, 1, 0)
         super().unconfigure()
 
-    # -- cycle: read ------------------------------------------------------------
-    def read(self) -> DriveSample:
-        """Update ``sample`` from the last TPDOs; implausible values are dropped and counted.
-
-        The frames are received and stored by canopen's PdoMaps; decoding here, in
-        the cycle, with one struct per PDO built from the map, keeps the receive
-        thread short (it is on the TPDO-to-RPDO path)."""
-        s = self.sample
-        times = self.health.tpdo_times or {}
-        arrived = times.get(self._tpdo1.cob_id, -math.inf)
-        if arrived > s.time:
-            v = dict(zip(self._rx1_keys, self._rx1.unpack_from(self._tpdo1.data)))
+    # -- receive thread: decode and check ----------------------------------------
+    def _accept(self, cob_id: int, data: bytes, now: float) -> bool:
+        if cob_id == self._tpdo1.cob_id:
+            v = dict(zip(self._rx1_keys, self._rx1.unpack_from(data)))
             sw = v.get(p.STATUSWORD, 0)
             pos = self.units.from_counts(v.get(p.POSITION_ACTUAL, 0))
             tq = self.units.from_permille(v.get(p.TORQUE_ACTUAL, 0))
             state = p.decode_state(sw)
-            lo, hi, vmax = self._limits
-            tmax = self.config.safety.torque_margin * self.units.rated_torque
-            if state == p.UNKNOWN or not lo <= pos <= hi or abs(tq) > tmax:
-                self.implausible += 1
-            else:
-                s.statusword, s.state, s.position, s.torque, s.time = sw, state, pos, tq, arrived
-        arrived2 = times.get(self._tpdo2.cob_id, -math.inf)
-        if arrived2 > s.velocity_time:
-            v = dict(zip(self._rx2_keys, self._rx2.unpack_from(self._tpdo2.data)))
+            lo, hi, _ = self._limits
+            if state == p.UNKNOWN or not lo <= pos <= hi or abs(tq) > self.config.safety.torque_margin * self.units.rated_torque:
+                return False
+            self._latest1 = (sw, state, pos, tq, now)
+            return True
+        if cob_id == self._tpdo2.cob_id:
+            v = dict(zip(self._rx2_keys, self._rx2.unpack_from(data)))
             vel = self.units.from_counts(v.get(p.VELOCITY_ACTUAL, 0))
             if abs(vel) > self._limits[2]:
-                self.implausible += 1
-            else:
-                s.velocity, s.velocity_time = vel, arrived2
+                return False
+            self._latest2 = (vel, now)
+            return True
+        return False
+
+    # -- cycle: read ------------------------------------------------------------
+    def read(self) -> DriveSample:
+        """The last plausible TPDO values (decoded in the receive thread with one
+        struct per PDO, built from canopen's map: cheap on the TPDO-to-RPDO path)."""
+        s = self.sample
+        sw, state, pos, tq, t = self._latest1
+        if t > s.time:
+            s.statusword, s.state, s.position, s.torque, s.time = sw, state, pos, tq, t
+        vel, t2 = self._latest2
+        if t2 > s.velocity_time:
+            s.velocity, s.velocity_time = vel, t2
         return s
 
     # -- cycle: write -----------------------------------------------------------
@@ -310,7 +328,8 @@ class Imu(CanopenDevice):
         self.accel = np.array([0.0, 0.0, 9.81])
         self.rpy = np.zeros(3)
         self.time = -math.inf
-        self._lock = threading.Lock()
+        self._latest = [self.gyro, self.accel, self.rpy]
+        self._latest_time = [-math.inf] * 3
 
     def configure(self) -> None:
         self._check_device_type(None)
@@ -318,18 +337,24 @@ class Imu(CanopenDevice):
         self._configure_pdos(list(p.IMU_TPDOS), [])
         self._maps = [self.node.tpdo[layout.number] for layout in p.IMU_TPDOS]
         self._structs = [pdo_struct(m)[0] for m in self._maps]
+        sc = self.config.safety
+        self._lsb = (p.GYRO_LSB, p.ACCEL_LSB, p.ANGLE_LSB)
+        self._ranges = (sc.gyro_range, sc.accel_range, math.pi + 1e-3)
         self._watch_tpdos()
 
+    def _accept(self, cob_id: int, data: bytes, now: float) -> bool:
+        for k, (m, st, lsb, limit) in enumerate(zip(self._maps, self._structs, self._lsb, self._ranges)):
+            if m.cob_id == cob_id:
+                values = np.array(st.unpack_from(data), dtype=float) * lsb
+                if np.max(np.abs(values)) > limit:
+                    return False
+                self._latest[k] = values
+                self._latest_time[k] = now
+                return True
+        return False
+
     def read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Gyro (rad/s), specific force (m/s^2), roll/pitch/yaw (rad); implausible frames are dropped."""
-        times = self.health.tpdo_times or {}
-        newest = min((times.get(m.cob_id, -math.inf) for m in self._maps), default=-math.inf)
-        if newest > self.time:
-            raw = [np.array(st.unpack_from(m.data), dtype=float) for st, m in zip(self._structs, self._maps)]
-            gyro, accel, rpy = raw[0] * p.GYRO_LSB, raw[1] * p.ACCEL_LSB, raw[2] * p.ANGLE_LSB
-            s = self.config.safety
-            if np.max(np.abs(gyro)) > s.gyro_range or np.max(np.abs(accel)) > s.accel_range or np.max(np.abs(rpy)) > math.pi + 1e-3:
-                self.implausible += 1
-            else:
-                self.gyro, self.accel, self.rpy, self.time = gyro, accel, rpy, newest
+        """Gyro (rad/s), specific force (m/s^2), roll/pitch/yaw (rad): the last plausible values."""
+        self.gyro, self.accel, self.rpy = self._latest
+        self.time = min(self._latest_time)
         return self.gyro, self.accel, self.rpy

@@ -130,8 +130,12 @@ class SafetySupervisor:
                 self._transition(SafetyState.DISARMED, reason)
 
     # -- checks (every cycle) ---------------------------------------------------------
-    def problems(self, now: float, health: list[NodeHealth], drives: dict[str, DriveSample]) -> list[tuple[str, str]]:
-        """What is wrong right now: [(node, reason)], empty when all is well."""
+    def problems(self, now: float, health: list[NodeHealth], drives: dict[str, DriveSample], sync_time: float | None = None) -> list[tuple[str, str]]:
+        """What is wrong right now: [(node, reason)], empty when all is well.
+
+        TPDO ages count to ``sync_time`` (the last SYNC sent), not to ``now``: a TPDO
+        that answered the last SYNC is fresh however long the cycle waited for the others."""
+        ref = now if sync_time is None else sync_time
         t = self.config.timing
         out: list[tuple[str, str]] = []
         for h in health:
@@ -143,15 +147,16 @@ class SafetySupervisor:
             for cob, period in (h.tpdo_periods or {}).items():
                 last = (h.tpdo_times or {}).get(cob, -math.inf)
                 limit = max(t.tpdo_timeout_cycles * period, t.tpdo_timeout_cycles * t.period)
-                if now - last > limit:
-                    what = "never received" if math.isinf(last) else f"{(now - last) * 1000:.0f} ms old"
+                if ref - last > limit:
+                    what = "never received" if math.isinf(last) else f"{(ref - last) * 1000:.0f} ms old"
                     out.append((h.name, f"TPDO 0x{cob:03X} stale ({what}, timeout {limit * 1000:.0f} ms)"))
         for name, s in drives.items():
             if s.state == p.FAULT or s.state == p.FAULT_REACTION_ACTIVE:
                 out.append((name, f"drive in {s.state}"))
         return out
 
-    def check(self, now: float, health: list[NodeHealth], drives: dict[str, DriveSample], emcy: list[tuple[str, int, str]]) -> list[tuple[str, str]]:
+    def check(self, now: float, health: list[NodeHealth], drives: dict[str, DriveSample], emcy: list[tuple[str, int, str]],
+              sync_time: float | None = None) -> list[tuple[str, str]]:
         """Act on EMCYs, faults and staleness; returns the current problems."""
         with self._lock:
             for node, code, desc in emcy:
@@ -160,7 +165,7 @@ class SafetySupervisor:
                     self.trip(SafetyState.FAULT, f"EMCY 0x{code:04X} ({desc})", node)
                 else:
                     logger.info("safety: %s cleared its error (EMCY 0x0000)", node)
-            found = self.problems(now, health, drives)
+            found = self.problems(now, health, drives, sync_time)
             if self._state == SafetyState.ARMED and found:
                 node, reason = found[0]
                 faulted = [(n, r) for n, r in found if r.startswith("drive in FAULT")]

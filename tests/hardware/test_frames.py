@@ -1,0 +1,127 @@
+"""Malformed frames and failing listeners must never stop the loop or reception."""
+
+from __future__ import annotations
+
+import struct
+
+import can
+import numpy as np
+
+from flipperctl.hardware import ConstantPolicy, SafetyState
+from flipperctl.hardware import protocol as p
+
+
+def _armed(make_controller, policy):
+    ctl = make_controller(policy)
+    ctl.configure()
+    ctl.activate()
+    return ctl
+
+
+def _msg(cob: int, data: bytes, **kw) -> can.Message:
+    return can.Message(arbitration_id=cob, data=data, is_extended_id=kw.pop("extended", False), **kw)
+
+
+def test_malformed_frames_are_counted_dropped_and_survived(robot, make_controller, sniffer):
+    action = [0.4, 0.4, -0.4, -0.4, 1.0]
+    ctl = _armed(make_controller, ConstantPolicy(action))
+    for _ in range(10):
+        ctl.step()
+    counts = ctl.stats.as_dict()
+    bad_position = struct.pack("<HiH", 0x1237, ctl.drives["front_left"].units.to_counts(10.0), 0)  # 10 rad: impossible
+    attack = [
+        _msg(0x181, b"\x01\x02\x03"),  # TPDO1 of node 1, wrong length
+        _msg(0x555, bytes(8)),  # nobody's id
+        _msg(0x18FF0001, bytes(8), extended=True),  # extended id
+        _msg(0x701, b"\x42"),  # heartbeat with an impossible NMT state
+        _msg(0x702, b"\x05\x00"),  # heartbeat, wrong length
+        _msg(0x081, b"\x10\x23"),  # EMCY of node 1, wrong length
+        _msg(0x181, b"", is_remote_frame=True),  # remote frame
+        _msg(0x181, struct.pack("<HiH", 0xFFFF, 0, 0)),  # statusword that is no CiA 402 state
+        _msg(0x181, bad_position),
+        _msg(0x18A, struct.pack("<hhh", 32767, 0, 0)),  # gyro at 32.8 rad/s: out of range
+    ]
+    for k in range(20):
+        for m in attack:
+            sniffer.send(m)
+        for _ in range(2):
+            ctl.step()
+    for _ in range(60):
+        ctl.step()
+    after = ctl.stats.as_dict()
+    assert after["malformed"] - counts["malformed"] >= 20 * 4
+    assert after["unknown_id"] - counts["unknown_id"] >= 20 * 2
+    assert after["remote_frames"] - counts["remote_frames"] >= 20
+    assert ctl.drives["front_left"].implausible >= 20  # right length, impossible values
+    assert ctl.imu.implausible >= 1
+    assert after["listener_errors"] == 0 and after["receive_errors"] == 0
+    # the loop kept running and the robot kept doing what it was told
+    assert ctl.supervisor.state == SafetyState.ARMED
+    assert all(d.state == p.OPERATION_ENABLED for d in robot.drives.values())
+    targets = ctl.mapping.to_command(np.array(action)).targets
+    assert np.allclose(ctl.reading.flipper_position, targets, atol=0.02)
+    assert abs(ctl.reading.gyro[0]) < 1.0
+    assert not any(m.startswith("0x18A") for m in after["malformed_ids"])
+
+
+class _Boom(can.Listener):
+    def __init__(self, every: int) -> None:
+        self.every, self.n = every, 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.n += 1
+        if self.n % self.every == 0:
+            raise RuntimeError("listener bug")
+
+
+def test_listener_exception_does_not_kill_reception(robot, make_controller):
+    ctl = _armed(make_controller, ConstantPolicy([0.3, 0.3, 0.3, 0.3, 1.0]))
+    notifier = ctl.network.notifier
+    boom = _Boom(every=7)
+    notifier.add_listener(boom)  # a raw listener: its exceptions reach the Notifier itself
+    t_before = ctl.drives["front_left"].sample.time
+    for _ in range(100):
+        ctl.step()
+    assert boom.n > 300 and ctl.stats.receive_errors >= boom.n // 7 - 1
+    assert ctl.drives["front_left"].sample.time > t_before  # still receiving
+    assert ctl.supervisor.state == SafetyState.ARMED
+    assert notifier.exception is None
+    ctl.network.check()  # canopen would re-raise a stored exception here
+    assert all(t.is_alive() for t in notifier._readers)
+
+
+def test_failing_log_writer_does_not_starve_the_other_listeners(robot, make_controller, tmp_path):
+    ctl = make_controller(ConstantPolicy([0.2, 0.2, 0.2, 0.2, 1.0]), can_log=tmp_path / "run.log")
+    ctl.configure()
+    ctl.activate()
+
+    def disk_full(msg):
+        raise OSError("No space left on device")
+
+    ctl._recorder.writer = disk_full  # the first listener now raises on every frame
+    before = ctl.drives["front_left"].sample.time
+    for _ in range(50):
+        ctl.step()
+    assert ctl.stats.listener_errors >= 50 * 14
+    assert ctl.drives["front_left"].sample.time > before
+    assert ctl.supervisor.state == SafetyState.ARMED
+
+
+def test_receive_errors_are_handled(robot, make_controller):
+    ctl = _armed(make_controller, ConstantPolicy([0.2, 0.2, 0.2, 0.2, 1.0]))
+    bus = ctl.network.bus
+    original = bus._recv_internal
+    calls = {"n": 0}
+
+    def flaky(timeout):
+        calls["n"] += 1
+        if calls["n"] % 25 == 0:
+            raise can.CanOperationError("transient controller error")
+        return original(timeout)
+
+    bus._recv_internal = flaky
+    for _ in range(100):
+        ctl.step()
+    assert ctl.stats.receive_errors >= 10
+    assert ctl.supervisor.state == SafetyState.ARMED
+    ctl.network.check()
