@@ -8,6 +8,7 @@ Wire into the main CLI with ``register(subparsers)``; every subcommand sets
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import signal
@@ -15,7 +16,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 DEPLOY_EPILOG = """\
 examples:
@@ -124,13 +125,21 @@ def load_policy_arg(spec: str) -> Any:
     return load_policy(spec)
 
 
-def _stop_on_signals(stop: threading.Event) -> None:
+def _stop_on_signals(stop: threading.Event) -> Callable[[], None]:
+    """SIGINT/SIGTERM set ``stop``; returns a function that puts the old handlers back."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
     def handler(signum: int, frame: Any) -> None:
         stop.set()
 
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, handler)
-        signal.signal(signal.SIGTERM, handler)
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore() -> None:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+    return restore
 
 
 def deploy_main(args: argparse.Namespace) -> int:
@@ -148,7 +157,7 @@ def deploy_main(args: argparse.Namespace) -> int:
     virtual = args.virtual_robot if args.virtual_robot is not None else config.bus.interface == "virtual"
     duration = args.duration if args.duration is not None else (10.0 if virtual and config.bus.interface == "virtual" else None)
     stop = threading.Event()
-    _stop_on_signals(stop)
+    restore = _stop_on_signals(stop)
     if args.rt_priority:
         set_realtime_priority(args.rt_priority)
     try:
@@ -157,6 +166,8 @@ def deploy_main(args: argparse.Namespace) -> int:
     except HardwareError as exc:
         print(f"flipper deploy: {exc}", file=sys.stderr)
         return 2
+    finally:
+        restore()
     text = json.dumps(report, indent=2, default=str)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -183,8 +194,10 @@ def virtual_robot_main(args: argparse.Namespace) -> int:
     if config.bus.interface == "virtual":
         print("note: the virtual interface is in-process only; no other process can reach this robot", file=sys.stderr)
     stop = threading.Event()
-    _stop_on_signals(stop)
-    with VirtualRobot(config.bus.interface, config.bus.channel, mode=args.mode, config=config) as robot:
+    restore = _stop_on_signals(stop)
+    with contextlib.ExitStack() as stack:
+        stack.callback(restore)
+        robot = stack.enter_context(VirtualRobot(config.bus.interface, config.bus.channel, mode=args.mode, config=config))
         print(f"virtual robot on {config.bus.interface}/{config.bus.channel}: drives "
               + ", ".join(f"{n}={d.node_id}" for n, d in robot.drives.items()) + f", imu={robot.imu.node_id}; Ctrl-C stops")
         end = time.monotonic() + args.duration if args.duration is not None else None

@@ -83,6 +83,7 @@ class NumpyPlantConfig:
     orientation_noise: float = 0.0
     encoder_noise: float = 0.0
     torque_noise: float = 0.0
+    track_noise: float = 0.0  # m, belt travel (slip, encoder)
     seed: int = 0
 
 
@@ -172,6 +173,7 @@ class NumpyPlant(Plant):
         truth.orientation_rpy = noisy(truth.orientation_rpy, c.orientation_noise)
         truth.flipper_position = noisy(truth.flipper_position, c.encoder_noise)
         truth.flipper_torque = noisy(truth.flipper_torque, c.torque_noise)
+        truth.track_position = noisy(truth.track_position, c.track_noise)
         return truth
 
     # -- extras -------------------------------------------------------------

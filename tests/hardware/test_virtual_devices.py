@@ -1,0 +1,196 @@
+"""The virtual drives behave like CiA 402 drives on the bus (probed with a bare canopen master)."""
+
+from __future__ import annotations
+
+import time
+
+import can
+import canopen
+import pytest
+from hw_helpers import wait_for
+
+from flipperctl.hardware import protocol as p
+from flipperctl.robot import DEFAULT_ROBOT
+
+
+@pytest.fixture
+def master(robot, config):
+    net = canopen.Network(can.Bus(interface=config.bus.interface, channel=config.bus.channel, bitrate=config.bus.bitrate, receive_own_messages=False))
+    net.NOTIFIER_CYCLE = 0.05
+    net.connect()
+    nodes = {}
+    for nid in (1, 5):
+        node = canopen.BaseNode402(nid, str(p.data_file(p.DRIVE_EDS)))
+        net.add_node(node)
+        nodes[nid] = node
+    yield net, nodes
+    net.disconnect()
+
+
+def _sync(net, n: int = 1) -> None:
+    for _ in range(n):
+        net.sync.transmit()
+        time.sleep(0.003)
+
+
+def _enable(net, node, mode: int) -> None:
+    """Set up by SDO like the controller does (default mapping from the EDS), then enable."""
+    node.sdo[p.MODES_OF_OPERATION].raw = mode
+    node.tpdo.read(from_od=True)
+    node.rpdo.read(from_od=True)
+    if node.id == 5:  # track: RPDO1 = controlword + target velocity
+        rpdo = node.rpdo[1]
+        rpdo.clear()
+        rpdo.add_variable(p.CONTROLWORD)
+        rpdo.add_variable(p.TARGET_VELOCITY)
+        rpdo.save()
+    node.setup_pdos(upload=False)
+    net.nmt.state = "OPERATIONAL"
+    time.sleep(0.01)
+    for _ in range(6):
+        _sync(net)
+        node.rpdo_pointers[p.CONTROLWORD].raw = p.controlword_towards(node.state, p.OPERATION_ENABLED)
+        if p.TARGET_POSITION in node.rpdo_pointers:
+            node.rpdo_pointers[p.TARGET_POSITION].raw = node.tpdo_values.get(p.POSITION_ACTUAL, 0)
+            node.rpdo_pointers[p.MAX_TORQUE].raw = 1000
+        node.rpdo[1].transmit()
+    _sync(net, 2)
+
+
+def test_identity_and_sdo_aborts(master, robot):
+    net, nodes = master
+    n = nodes[1]
+    assert n.sdo[p.DEVICE_TYPE].raw == p.DEVICE_TYPE_SERVO
+    assert n.sdo[p.RATED_TORQUE].raw == round(DEFAULT_ROBOT.flipper.max_torque * 1000)
+    with pytest.raises(canopen.SdoAbortedError) as err:
+        n.sdo[p.MODES_OF_OPERATION].raw = 1  # profile position: not supported
+    assert err.value.code == 0x06090030
+    with pytest.raises(canopen.SdoAbortedError) as err:
+        n.sdo[p.TPDO_MAP][1].raw = (p.PRODUCER_HEARTBEAT << 16) | 16  # not mappable
+    assert err.value.code == 0x06040041
+    assert n.sdo[p.STATUSWORD].raw & 0x4F == 0x40  # switch on disabled, read live over SDO
+
+
+def test_state_machine_walk_and_statusword(master, robot):
+    net, nodes = master
+    _enable(net, nodes[1], p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
+    assert robot.drive("front_left").state == p.OPERATION_ENABLED
+    assert nodes[1].state == p.OPERATION_ENABLED
+    assert [s for _, s in robot.drive("front_left").state_times][-3:] == [p.READY_TO_SWITCH_ON, p.SWITCHED_ON, p.OPERATION_ENABLED]
+
+
+def test_target_outside_position_limits_faults_with_emcy(master, robot):
+    net, nodes = master
+    n = nodes[1]
+    n.sdo[p.SOFTWARE_POSITION_LIMIT][2].raw = 20000
+    _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
+    n.rpdo_pointers[p.TARGET_POSITION].raw = 30000
+    n.rpdo[1].transmit()
+    _sync(net, 2)
+    assert robot.drive("front_left").state == p.FAULT
+    assert wait_for(lambda: any(e.code == p.EMCY_REFERENCE_LIMIT for e in n.emcy.log), 0.5)
+    _sync(net)
+    assert n.state == p.FAULT
+
+
+def test_position_jump_faults(master, robot):
+    net, nodes = master
+    n = nodes[1]
+    vmax = round(DEFAULT_ROBOT.flipper.max_velocity * 65536 / 6.283185307)
+    n.sdo[p.MAX_PROFILE_VELOCITY].raw = vmax
+    _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
+    here = n.tpdo_values[p.POSITION_ACTUAL]
+    n.rpdo_pointers[p.TARGET_POSITION].raw = here + 5 * vmax // 100  # 5x the speed limit in one cycle
+    n.rpdo[1].transmit()
+    _sync(net, 2)
+    assert robot.drive("front_left").state == p.FAULT
+    assert robot.drive("front_left").faults[-1][0] == p.EMCY_REFERENCE_LIMIT
+
+
+def test_track_overspeed_faults_and_fault_reset_needs_rising_edge(master, robot):
+    net, nodes = master
+    n = nodes[5]
+    n.sdo[p.MAX_MOTOR_SPEED].raw = 8000
+    _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_VELOCITY)
+    assert robot.drive("left").state == p.OPERATION_ENABLED
+    n.rpdo_pointers[p.TARGET_VELOCITY].raw = 9000
+    n.rpdo[1].transmit()
+    _sync(net, 2)
+    d = robot.drive("left")
+    assert d.state == p.FAULT and d.faults[-1][0] == p.EMCY_REFERENCE_LIMIT
+    n.rpdo_pointers[p.TARGET_VELOCITY].raw = 0
+
+    def cw(value: int) -> None:
+        n.rpdo_pointers[p.CONTROLWORD].raw = value
+        n.rpdo[1].transmit()
+        _sync(net, 2)
+
+    cw(0x80)  # 0x0F -> 0x80: rising edge of bit 7
+    assert d.state == p.SWITCH_ON_DISABLED
+    assert wait_for(lambda: n.emcy.log and n.emcy.log[-1].code == 0, 0.5)  # error reset EMCY
+    d.inject_fault()
+    cw(0x80)  # bit 7 still set: no edge, no reset
+    assert d.state == p.FAULT
+    cw(0x00)
+    cw(0x80)
+    assert d.state == p.SWITCH_ON_DISABLED
+
+
+def test_enable_in_unsupported_mode_faults(master, robot):
+    net, nodes = master
+    n = nodes[1]
+    n.tpdo.read(from_od=True)
+    n.rpdo.read(from_od=True)
+    n.setup_pdos(upload=False)
+    net.nmt.state = "OPERATIONAL"
+    time.sleep(0.01)
+    for cw in (0x06, 0x07, 0x0F):
+        n.rpdo_pointers[p.CONTROLWORD].raw = cw
+        n.rpdo[1].transmit()
+        _sync(net, 2)
+    d = robot.drive("front_left")
+    assert d.state == p.FAULT and d.faults[-1][0] == p.EMCY_PARAMETER  # mode 0 never set
+
+
+def test_rpdo_of_wrong_length_is_refused_with_emcy(master, robot):
+    net, nodes = master
+    n = nodes[1]
+    _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
+    net.send_message(0x201, b"\x0f\x00\x00")
+    _sync(net)
+    assert robot.drive("front_left").rx_length_errors == 1
+    assert robot.drive("front_left").state == p.OPERATION_ENABLED
+    assert wait_for(lambda: any(e.code == 0x8210 for e in n.emcy.log), 0.5)
+
+
+def test_tpdo_on_every_nth_sync(master, robot, sniffer):
+    net, nodes = master
+    n = nodes[1]
+    n.tpdo.read(from_od=True)
+    n.tpdo[2].trans_type = 5
+    n.tpdo[2].save()
+    net.nmt.state = "OPERATIONAL"
+    time.sleep(0.01)
+    while sniffer.recv(0) is not None:
+        pass
+    _sync(net, 20)
+    time.sleep(0.02)
+    seen = []
+    while (m := sniffer.recv(0)) is not None:
+        seen.append(m.arbitration_id)
+    assert seen.count(0x080) == 20 and seen.count(0x181) == 20
+    assert seen.count(0x281) == 4
+
+
+def test_nmt_reset_reboots_with_defaults(master, robot, sniffer):
+    net, nodes = master
+    n = nodes[1]
+    n.sdo[p.PRODUCER_HEARTBEAT].raw = 50
+    assert wait_for(lambda: n.nmt.state == "PRE-OPERATIONAL" and n.nmt.timestamp is not None, 0.5)
+    n.nmt.state = "RESET"
+    time.sleep(0.05)
+    assert n.sdo[p.PRODUCER_HEARTBEAT].raw == 0
+    ids = []
+    while (m := sniffer.recv(0)) is not None:
+        ids.append((m.arbitration_id, bytes(m.data)))
+    assert (0x701, b"\x00") in ids  # boot-up
