@@ -62,8 +62,9 @@ class HeldOutEvalCallback(BaseCallback):
     """Every ``every`` steps: ``episodes`` deterministic episodes on seeds
     ``seed .. seed + episodes - 1`` (never used in training); logs success rate."""
 
-    def __init__(self, env_id: str, env_kwargs: dict, every: int, episodes: int, seed: int, path: Path) -> None:
+    def __init__(self, env_id: str, env_kwargs: dict, every: int, episodes: int, seed: int, path: Path, residual_scale: float = 0.0) -> None:
         super().__init__()
+        self.residual_scale = residual_scale
         self.env_id = env_id
         self.env_kwargs = env_kwargs
         self.every = every
@@ -88,6 +89,13 @@ class HeldOutEvalCallback(BaseCallback):
 
     def evaluate(self) -> dict:
         act = sb3_policy_fn(self.model, self.model.get_vec_normalize_env())
+        if self.residual_scale > 0:
+            from .residual import BaselineController, combine
+
+            u = self._env.unwrapped
+            base = BaselineController(u.builder, u.mapping)
+            net = act
+            act = lambda obs: combine(base(obs), net(obs), self.residual_scale)  # noqa: E731
         t0 = time.time()
         eps = [run_episode(self._env, act, self.seed + i) for i in range(self.episodes)]
         rec = {

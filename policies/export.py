@@ -96,6 +96,7 @@ def export_model(model_path: str | Path, out_dir: str | Path, vecnormalize_path:
             "clip": float(vn.clip_obs),
         }
     meta["training"] = run
+    meta["residual_scale"] = float(run.get("config", {}).get("residual_scale", 0.0) or 0.0)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(out / WEIGHTS_NAME))

@@ -106,8 +106,23 @@ class ExportedPolicy:
         self.blind = bool(meta["observation"]["blind"])
         self.control_hz = float(meta["control_hz"])
         self.obs_size = int(meta["observation"]["size"])
+        # A residual policy corrects the baseline controller (policies.residual).
+        self.residual_scale = float(meta.get("residual_scale", 0.0))
+        self._baseline = None
+        if self.residual_scale > 0:
+            from .baseline import BaselineController
+
+            self._baseline = BaselineController(self.observation_builder(), self.action_mapping(), self.control_hz)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
+        out = self.network(obs)
+        if self._baseline is not None:
+            base = self._baseline(np.asarray(obs, dtype=np.float32).reshape(-1))
+            out = np.clip(base + self.residual_scale * out, self.action_low, self.action_high).astype(np.float32)
+        return out
+
+    def network(self, obs: np.ndarray) -> np.ndarray:
+        """The exported network alone (for a residual policy: the correction)."""
         x = np.asarray(obs, dtype=np.float64).reshape(-1)
         if x.shape[0] != self.obs_size:
             raise ValueError(f"observation has {x.shape[0]} values, this policy expects {self.obs_size}")

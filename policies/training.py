@@ -46,6 +46,8 @@ class TrainConfig:
     normalize_obs: bool = True
     hyperparams: dict[str, Any] = field(default_factory=dict)
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    # Learn a correction of the baseline controller (policies.residual); 0 learns from scratch.
+    residual_scale: float = 0.0
     eval_every: int = 25_000
     eval_episodes: int = 10
     eval_seed: int = 10_000  # held-out: training episodes are seeded from the run seed
@@ -86,7 +88,7 @@ def _schedule(value: Any) -> Any:
     return value
 
 
-def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwargs: dict, monitor_dir: str | None = None):
+def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwargs: dict, monitor_dir: str | None = None, residual_scale: float = 0.0):
     """A picklable factory for one training environment."""
 
     def _init() -> gym.Env:
@@ -94,6 +96,10 @@ def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwa
         from stable_baselines3.common.monitor import Monitor
 
         env = gym.make(env_id, **env_kwargs)
+        if residual_scale > 0:
+            from .residual import ResidualActionWrapper
+
+            env = ResidualActionWrapper(env, residual_scale)
         env = RewardWrapper(env, reward)
         env = Monitor(env, filename=None if monitor_dir is None else os.path.join(monitor_dir, str(rank)), info_keywords=("is_success",))
         env.reset(seed=seed + rank)
@@ -145,7 +151,7 @@ def train(
     reward_cfg.resolved()  # validate early
 
     set_random_seed(seed)
-    fns = [make_env_fn(env_id, seed * 1000, i, reward_cfg, config.env_kwargs) for i in range(config.n_envs)]
+    fns = [make_env_fn(env_id, seed * 1000, i, reward_cfg, config.env_kwargs, residual_scale=config.residual_scale) for i in range(config.n_envs)]
     venv = SubprocVecEnv(fns, start_method="spawn") if config.vec_env == "subproc" and config.n_envs > 1 else DummyVecEnv(fns)
     latest = _latest_checkpoint(out) if resume else None
     if resume and latest is None:
@@ -189,7 +195,7 @@ def train(
 
     callbacks = [
         VecCheckpointCallback(config.checkpoint_every, out / "checkpoints", save_replay_buffer=config.algo == "td3"),
-        HeldOutEvalCallback(env_id, config.env_kwargs, config.eval_every, config.eval_episodes, config.eval_seed, out / "evaluations.json"),
+        HeldOutEvalCallback(env_id, config.env_kwargs, config.eval_every, config.eval_episodes, config.eval_seed, out / "evaluations.json", config.residual_scale),
         RewardTermLogger(),
     ]
     if config.max_minutes:

@@ -109,3 +109,20 @@ def test_runtime_imports_neither_sb3_nor_pybullet():
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_residual_policy_exports_baseline_plus_scaled_network(trained, tmp_path):
+    from flipperctl.policies.baseline import BaselineController
+    from flipperctl.policies.residual import combine
+
+    model, venv, root = trained["td3"]
+    (root / "res_run.json").write_text(json.dumps({"algo": "td3", "config": {"residual_scale": 0.5}}))
+    policy = load_policy(export_model(root / "td3.zip", tmp_path / "res", root / "td3_vn.pkl", root / "res_run.json"))
+    base = BaselineController(policy.observation_builder(), policy.action_mapping())
+    rng = np.random.default_rng(1)
+    rms = venv.obs_rms
+    for _ in range(50):
+        obs = (rms.mean + np.sqrt(rms.var) * rng.normal(0.0, 1.0, rms.mean.shape)).astype(np.float32)
+        net, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
+        np.testing.assert_allclose(policy(obs), combine(base(obs), net, 0.5), atol=1e-5)
+    assert policy.residual_scale == 0.5

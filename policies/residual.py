@@ -1,0 +1,46 @@
+"""Residual policies: the learned network corrects the baseline controller.
+
+action = clip(baseline(obs) + scale * network(obs), -1, 1)
+
+Residual reinforcement learning (Johannink et al., ICRA 2019; Silver et al.,
+2018) starts from the hand-made controller's behaviour instead of from random
+flailing, which matters with a one-hour training budget on two cores.  The
+network sees the same observation; the baseline is a fixed, numpy-only
+function of it, so the exported policy stays a pure function of the
+observation and the runtime computes both parts.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+from .baseline import BaselineController
+
+DEFAULT_SCALE = 0.4
+
+
+class ResidualActionWrapper(gym.Wrapper):
+    """Adds the baseline's action to the agent's (scaled) action."""
+
+    def __init__(self, env: gym.Env, scale: float = DEFAULT_SCALE) -> None:
+        super().__init__(env)
+        u = env.unwrapped
+        self.baseline = BaselineController(u.builder, u.mapping, u.config.physics.control_hz)
+        self.scale = scale
+        self._obs = None
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._obs = obs
+        return obs, info
+
+    def step(self, action):
+        a = combine(self.baseline(self._obs), action, self.scale)
+        obs, r, term, trunc, info = self.env.step(a)
+        self._obs = obs
+        return obs, r, term, trunc, info
+
+
+def combine(base: np.ndarray, residual: np.ndarray, scale: float) -> np.ndarray:
+    return np.clip(np.asarray(base, dtype=np.float32) + scale * np.asarray(residual, dtype=np.float32), -1.0, 1.0)
