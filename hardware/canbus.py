@@ -103,9 +103,10 @@ class ReceptionGuard(can.Listener):
         self.stats = stats
         self.notifier: can.Notifier | None = None
         self.last_error: BaseException | None = None
+        self._consecutive = 0
 
     def on_message_received(self, msg: can.Message) -> None:
-        pass
+        self._consecutive = 0
 
     def on_error(self, exc: Exception) -> None:
         self.stats.receive_errors += 1
@@ -115,7 +116,9 @@ class ReceptionGuard(can.Listener):
             logger.error("CAN receive error (%d so far), reception continues: %s", n, exc)
         if self.notifier is not None:
             self.notifier.exception = None
-        time.sleep(0.001 if n < 10 else 0.01)  # back off from a failing bus
+        self._consecutive += 1
+        if self._consecutive > 3:  # errors without frames in between: back off from a failing bus
+            time.sleep(0.001 if self._consecutive < 20 else 0.01)
 
     def stop(self) -> None:
         pass

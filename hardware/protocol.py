@@ -253,6 +253,7 @@ def data_file(name: str) -> Path:
 
 DRIVE_EDS = "cia402_drive.eds"
 IMU_EDS = "flipper_imu.eds"
+BUS_DBC = "flipper_bus.dbc"  # PDOs, heartbeats, EMCYs of the default configuration in SI units (for cantools)
 
 
 # -- bus load -----------------------------------------------------------------------

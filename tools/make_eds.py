@@ -1,6 +1,11 @@
-"""Write the EDS files shipped in hardware/data (run after changing an object list).
+"""Write the EDS files and the bus DBC shipped in hardware/data (run after changing
+an object list or the PDO layout).
 
     python -m flipperctl.tools.make_eds
+
+The DBC describes the PDOs, heartbeats and EMCYs for the default node ids and units
+in SI (rad, m, N m, rad/s, m/s^2), so that ``cantools decode`` and
+``cantools.logreader`` turn a recorded CAN log into readable values.
 
 The files describe what the virtual devices implement and what the controller
 expects of a real drive / IMU.  With a vendor's drive, point the controller at the
@@ -142,12 +147,62 @@ def imu_eds() -> str:
     return head + "\n".join(sections)
 
 
+def bus_dbc():
+    """A cantools Database of the bus for the default configuration."""
+    from cantools.database import Database
+    from cantools.database.can import Message, Signal
+    from cantools.database.conversion import BaseConversion
+
+    from ..hardware.config import HardwareConfig
+
+    cfg = HardwareConfig()
+    u = cfg.units
+    names = {p.STATUSWORD: "Statusword", p.POSITION_ACTUAL: "PositionActual", p.TORQUE_ACTUAL: "TorqueActual", p.VELOCITY_ACTUAL: "VelocityActual",
+             p.CONTROLWORD: "Controlword", p.TARGET_POSITION: "TargetPosition", p.MAX_TORQUE: "MaxTorque", p.TARGET_VELOCITY: "TargetVelocity"}
+    signed = {p.POSITION_ACTUAL, p.TORQUE_ACTUAL, p.VELOCITY_ACTUAL, p.TARGET_POSITION, p.TARGET_VELOCITY}
+
+    def signals(layout: p.PdoLayout, counts: float, rated: float) -> list:
+        out, start = [], 0
+        for e in layout.entries:
+            scale, unit = 1.0, None
+            if e.index in (p.POSITION_ACTUAL, p.TARGET_POSITION, p.VELOCITY_ACTUAL, p.TARGET_VELOCITY):
+                scale = 1.0 / counts
+            if e.index in (p.TORQUE_ACTUAL, p.MAX_TORQUE):
+                scale, unit = rated / 1000.0, "N m"
+            out.append(Signal(names[e.index], start, e.bits, is_signed=e.index in signed, conversion=BaseConversion.factory(scale), unit=unit))
+            start += e.bits
+        return out
+
+    messages = [Message(p.SYNC_COB, "SYNC", 0, [])]
+    for name, nid in cfg.nodes.drives.items():
+        flipper = nid in cfg.nodes.flippers
+        counts = u.flipper_counts_per_rad if flipper else u.track_counts_per_m
+        rated = cfg.robot.flipper.max_torque if flipper else u.track_rated_torque
+        rx = p.FLIPPER_RPDO if flipper else p.TRACK_RPDO
+        for layout, cob in ((p.DRIVE_TPDO1, p.tpdo_cob_id(1, nid)), (p.drive_tpdo2(1), p.tpdo_cob_id(2, nid)), (rx, p.rpdo_cob_id(1, nid))):
+            kind = "RPDO" if cob == p.rpdo_cob_id(1, nid) else f"TPDO{layout.number}"
+            messages.append(Message(cob, f"{kind}_{name}", layout.size, signals(layout, counts, rated)))
+    imu = cfg.nodes.imu
+    for layout, (label, lsb, axes) in zip(p.IMU_TPDOS, (("Gyro", p.GYRO_LSB, "xyz"), ("Accel", p.ACCEL_LSB, "xyz"), ("Orientation", p.ANGLE_LSB, ("Roll", "Pitch", "Yaw")))):
+        sigs = [Signal(f"{label}{a.upper() if len(a) == 1 else a}", 16 * k, 16, is_signed=True, conversion=BaseConversion.factory(lsb)) for k, a in enumerate(axes)]
+        messages.append(Message(p.tpdo_cob_id(layout.number, imu), f"IMU_{label}", 6, sigs))
+    nodes = {**cfg.nodes.drives, "imu": imu}
+    for name, nid in nodes.items():
+        messages.append(Message(p.HEARTBEAT_BASE + nid, f"Heartbeat_{name}", 1, [Signal("NmtState", 0, 7), Signal("Toggle", 7, 1)]))
+        messages.append(Message(p.EMCY_BASE + nid, f"EMCY_{name}", 8, [Signal("ErrorCode", 0, 16), Signal("ErrorRegister", 16, 8), Signal("Manufacturer", 24, 40)]))
+    messages.append(Message(p.HEARTBEAT_BASE + cfg.nodes.controller, "Heartbeat_controller", 1, [Signal("NmtState", 0, 7), Signal("Toggle", 7, 1)]))
+    return Database(messages)
+
+
 def main() -> None:
+    import cantools
+
     out = Path(__file__).resolve().parent.parent / "hardware" / "data"
     out.mkdir(exist_ok=True)
     (out / p.DRIVE_EDS).write_text(drive_eds())
     (out / p.IMU_EDS).write_text(imu_eds())
-    print(f"wrote {out / p.DRIVE_EDS} and {out / p.IMU_EDS}")
+    cantools.database.dump_file(bus_dbc(), str(out / p.BUS_DBC))
+    print(f"wrote {out / p.DRIVE_EDS}, {out / p.IMU_EDS} and {out / p.BUS_DBC}")
 
 
 if __name__ == "__main__":

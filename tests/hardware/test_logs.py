@@ -80,3 +80,35 @@ def test_telemetry_has_every_cycle(robot, make_controller, tmp_path, suffix):
     policy_cycles = [r["cycle"] for r in rows if r["policy_step"] in (True, "True")]
     assert len(policy_cycles) == steps == 10
     assert all(b - a == 5 for a, b in zip(policy_cycles, policy_cycles[1:]))
+
+
+def test_cantools_reads_the_candump_log_with_the_shipped_dbc(robot, make_controller, tmp_path):
+    import cantools
+    import cantools.logreader
+
+    from flipperctl.hardware import protocol as p
+
+    path = tmp_path / "run.log"
+    ctl = make_controller(SweepPolicy(), can_log=path)
+    ctl.configure()
+    ctl.activate()
+    for _ in range(40):
+        ctl.step()
+    position = ctl.reading.flipper_position[0]
+    torque_limit = ctl.torque_limit_sent
+    ctl.cleanup()
+    db = cantools.database.load_file(str(p.data_file(p.BUS_DBC)))
+    decoded: dict[str, list[dict]] = {}
+    with open(path) as f:
+        for frame in cantools.logreader.Parser(f):
+            try:
+                msg = db.get_message_by_frame_id(frame.frame_id)
+            except KeyError:
+                continue  # SDO, NMT: not in the DBC
+            decoded.setdefault(msg.name, []).append(msg.decode(frame.data))
+    assert len(decoded["SYNC"]) >= 40
+    positions = [d["PositionActual"] for d in decoded["TPDO1_front_left"]]
+    assert any(abs(x - position) < 1e-3 for x in positions)  # the reading the loop used, in rad
+    limits = [d["MaxTorque"] for d in decoded["RPDO_front_left"]]
+    assert any(abs(x - torque_limit) < 0.1 for x in limits)  # N m
+    assert all(abs(d["AccelZ"] - 9.81) < 0.1 for d in decoded["IMU_Accel"])
