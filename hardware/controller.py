@@ -151,8 +151,12 @@ class FlipperController:
         blind = bool(getattr(self.policy, "blind", True))
         spec = None if blind else getattr(self.policy, "heightmap_spec", None) or HeightmapSpec()
         self.perception = perception or (NoPerception() if blind else FlatPerception(spec, self.robot))
-        self.mapping = ActionMapping(self.robot)
-        self.builder = ObservationBuilder(self.robot, spec, self.mapping.size)
+        # An exported policy knows the action scaling and observation layout it was trained
+        # with (policies.runtime.ExportedPolicy); anything else gets the defaults.
+        make_mapping = getattr(self.policy, "action_mapping", None)
+        self.mapping = make_mapping(self.robot) if callable(make_mapping) else ActionMapping(self.robot)
+        make_builder = getattr(self.policy, "observation_builder", None)
+        self.builder = make_builder(self.robot) if callable(make_builder) else ObservationBuilder(self.robot, spec, self.mapping.size)
         self.estimator = StateEstimator(self.control_dt, self.robot)
         self.trajectory = FlipperTrajectory(t.period, self.robot)
         self.operator = HeadingHoldOperator(speed, heading_gain, robot=self.robot)

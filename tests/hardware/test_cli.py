@@ -84,3 +84,42 @@ def test_policy_argument():
     assert isinstance(hc.load_policy_arg("sweep"), SweepPolicy)
     with pytest.raises(Exception):
         hc.load_policy_arg("/nonexistent/policy")
+
+
+def _export_constant_policy(folder, action, blind: bool):
+    """A real exported policy (runtime format): one linear layer, zero weights, bias = action."""
+    import numpy as np
+    from safetensors.numpy import save_file
+
+    from flipperctl.onboard import ActionSpec, HeightmapSpec, ObservationBuilder
+    from flipperctl.policies.runtime import META_NAME, WEIGHTS_NAME, metadata_template
+    from flipperctl.robot import DEFAULT_ROBOT
+
+    builder = ObservationBuilder(DEFAULT_ROBOT, None if blind else HeightmapSpec(), 5)
+    meta = metadata_template(builder, ActionSpec(), 20.0, DEFAULT_ROBOT)
+    meta["network"] = [{"type": "linear", "weight": "w", "bias": "b"}]
+    folder.mkdir()
+    save_file({"w": np.zeros((5, builder.size), dtype=np.float32), "b": np.asarray(action, dtype=np.float32)}, str(folder / WEIGHTS_NAME))
+    (folder / META_NAME).write_text(json.dumps(meta))
+    return folder
+
+
+@pytest.mark.parametrize("blind", [True, False], ids=["blind", "heightmap"])
+def test_deploy_runs_an_exported_policy_file(tmp_path, bus_config, blind):
+    interface, channel = bus_config
+    if interface != "virtual":
+        pytest.skip("in-process virtual robot only")
+    import numpy as np
+
+    from flipperctl.hardware import HardwareConfig, deploy
+
+    action = [0.3, -0.3, 0.2, -0.2, 0.0]
+    folder = _export_constant_policy(tmp_path / "policy", action, blind)
+    policy = hc.load_policy_arg(str(folder))
+    assert policy.blind is blind
+    report = deploy(HardwareConfig().with_bus(channel=channel), policy, duration=1.5, telemetry=tmp_path / "t.jsonl")
+    assert report["ok"] and report["policy_steps"] >= 25 and report["perception_missing"] == 0
+    last = [json.loads(line) for line in (tmp_path / "t.jsonl").read_text().splitlines() if '"armed"' in line][-1]
+    targets = policy.action_mapping().to_command(np.asarray(action)).targets
+    assert np.allclose([last[f"q_target_{i}"] for i in range(4)], targets, atol=1e-6)
+    assert np.allclose([last[f"q_{i}"] for i in range(4)], targets, atol=0.02)
