@@ -74,6 +74,16 @@ class ControllerNetwork(canopen.Network):
         self.count_tx = count_tx
         self.tx_dlc: dict[int, int] = {}
 
+    def check(self) -> None:
+        """canopen re-raises the Notifier's last exception from every send, to surface a
+        dead receive thread.  Our ReceptionGuard handles every exception and keeps the
+        thread alive, so raise only if the thread really died."""
+        n = self.notifier
+        if n is not None and n.exception is not None:
+            alive = any(getattr(t, "is_alive", lambda: True)() for t in getattr(n, "_readers", []))
+            if not alive:
+                raise n.exception
+
     def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
         try:
             super().send_message(can_id, data, remote)
@@ -208,6 +218,7 @@ class FlipperController:
         """Bus up and every node set up by SDO; ends with the nodes OPERATIONAL."""
         self._require(Lifecycle.UNCONFIGURED)
         cfg = self.config
+        self.drives, self.imu = {}, None
         own = cfg.bus.receive_own_messages or self.can_log_path is not None
         bus = open_bus(cfg.bus, own)
         net = ControllerNetwork(bus, self.stats, count_tx=not own)

@@ -10,6 +10,7 @@ last TPDO received to the RPDOs sent.
 from __future__ import annotations
 
 import time
+from array import array
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -49,19 +50,19 @@ class RateScheduler:
 
 @dataclass
 class TimingStats:
-    """Per-cycle samples (seconds) gathered by the control loop."""
+    """Per-cycle samples (seconds) gathered by the control loop (8 bytes per cycle and series)."""
 
     period: float
-    starts: list[float] = field(default_factory=list)  # perf_counter at each cycle start
-    lateness: list[float] = field(default_factory=list)  # start - deadline
-    latency: list[float] = field(default_factory=list)  # RPDOs sent - last TPDO received
-    compute: list[float] = field(default_factory=list)  # cycle start -> RPDOs sent
+    starts: array = field(default_factory=lambda: array("d"))  # perf_counter at each cycle start
+    lateness: array = field(default_factory=lambda: array("d"))  # start - deadline
+    latency: array = field(default_factory=lambda: array("d"))  # RPDOs sent - last TPDO received
+    compute: array = field(default_factory=lambda: array("d"))  # cycle start -> RPDOs sent
     tpdo_timeouts: int = 0  # cycles whose TPDOs were not all in within timing.tpdo_wait
     overruns: int = 0
     skipped: int = 0
 
     def report(self) -> dict[str, float | int]:
-        def pct(x: list[float] | np.ndarray, q: float) -> float:
+        def pct(x: array | np.ndarray, q: float) -> float:
             return float(np.percentile(x, q) * 1e3) if len(x) else float("nan")
 
         periods = np.diff(np.asarray(self.starts)) if len(self.starts) > 1 else np.zeros(0)
@@ -76,7 +77,7 @@ class TimingStats:
             "lateness_p99_ms": pct(self.lateness, 99),
             "latency_p50_ms": pct(self.latency, 50),
             "latency_p99_ms": pct(self.latency, 99),
-            "latency_max_ms": float(np.max(self.latency) * 1e3) if self.latency else float("nan"),
+            "latency_max_ms": float(np.max(self.latency) * 1e3) if len(self.latency) else float("nan"),
             "compute_p99_ms": pct(self.compute, 99),
             "overruns": self.overruns,
             "skipped_cycles": self.skipped,
