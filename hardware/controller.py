@@ -210,6 +210,11 @@ class FlipperController:
         return [*self.drives.values(), *([self.imu] if self.imu else [])]
 
     # -- lifecycle --------------------------------------------------------------
+    def _set_lifecycle(self, state: Lifecycle) -> None:
+        if state != self.lifecycle:
+            logger.info("lifecycle: %s -> %s", self.lifecycle.value, state.value)
+            self.lifecycle = state
+
     def _require(self, *states: Lifecycle) -> None:
         if self.lifecycle not in states:
             raise LifecycleError(f"controller is {self.lifecycle.value}; this needs {' or '.join(s.value for s in states)}")
@@ -265,7 +270,7 @@ class FlipperController:
             raise
         if self.telemetry_path is not None:
             self._telemetry = TelemetryWriter(self.telemetry_path)
-        self.lifecycle = Lifecycle.INACTIVE
+        self._set_lifecycle(Lifecycle.INACTIVE)
         logger.info("configured %d nodes on %s/%s", len(self.devices), cfg.bus.interface, cfg.bus.channel)
 
     @staticmethod
@@ -296,7 +301,7 @@ class FlipperController:
                 raise BringUpError("not ready to activate: " + "; ".join(f"{n}: {r}" for n, r in found), tuple(n for n, _ in found))
             self._pace()
         self.arm()
-        self.lifecycle = Lifecycle.ACTIVE
+        self._set_lifecycle(Lifecycle.ACTIVE)
 
     def arm(self) -> None:
         """Arm the supervisor and enable every drive, starting from the measured state."""
@@ -375,7 +380,7 @@ class FlipperController:
     def deactivate(self) -> None:
         self._require(Lifecycle.ACTIVE)
         self.disarm("deactivate")
-        self.lifecycle = Lifecycle.INACTIVE
+        self._set_lifecycle(Lifecycle.INACTIVE)
 
     def cleanup(self) -> None:
         """Nodes back to PRE-OPERATIONAL with their heartbeats off; bus down."""
@@ -392,7 +397,7 @@ class FlipperController:
             except Exception as exc:  # noqa: BLE001
                 logger.warning("could not unconfigure every node: %s", exc)
         self._close()
-        self.lifecycle = Lifecycle.FINALIZED
+        self._set_lifecycle(Lifecycle.FINALIZED)
 
     def _close(self) -> None:
         if self._heartbeat_task is not None:
@@ -607,7 +612,7 @@ class FlipperController:
         """Frames and estimated load of a 1 Mbit/s (or the configured) bus since ``counts0``."""
         counts, t1 = self._frame_counts()
         base, t0 = counts0 if counts0 is not None else ({}, self._heartbeat_started)
-        diff = {k: v - base.get(k, 0) for k, v in counts.items()}
+        diff = {k: v - base.get(k, 0) for k, v in counts.items() if v - base.get(k, 0)}
         duration = t1 - t0
         if self.network is not None and self.network.count_tx:
             # Our own heartbeat goes out through python-can's cyclic task, not canopen: add it.

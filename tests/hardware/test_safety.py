@@ -14,7 +14,7 @@ from flipperctl.hardware import ArmingError, ConstantPolicy, HoldPolicy, SafetyS
 from flipperctl.hardware import protocol as p
 from flipperctl.hardware.safety import SafetySupervisor
 from flipperctl.onboard.action import ActionMapping
-from flipperctl.robot import DEFAULT_ROBOT, FLIPPER_NAMES
+from flipperctl.robot import DEFAULT_ROBOT
 
 F = DEFAULT_ROBOT.flipper
 
@@ -240,8 +240,7 @@ def test_every_state_change_is_logged(robot, make_controller, caplog):
     ctl.step()
     ctl.reset_faults()
     messages = [r.getMessage() for r in caplog.records if r.name == "flipperctl.hardware.safety"]
-    transitions = [e for e in ctl.supervisor.events]
+    transitions = list(ctl.supervisor.events)
     assert len(transitions) == 3 and [e.state for e in transitions] == [SafetyState.ARMED, SafetyState.ESTOP, SafetyState.DISARMED]
     for e in transitions:
         assert any(f"{e.previous.value} -> {e.state.value}" in m for m in messages)
-    assert FLIPPER_NAMES  # order used in the logs
