@@ -10,16 +10,21 @@ by seed, plus the controller's timing, bus and safety report.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import itertools
 import os
 import time
 from pathlib import Path
 
+import can
 import numpy as np
 
 from ..hardware.config import HardwareConfig
 from ..hardware.controller import FlipperController
+from ..hardware.timing import RateScheduler
 from ..hardware.virtual import VirtualRobot
+from ..hardware.virtual.faults import FaultRelay, FaultSpec
 from ..onboard import ActionMapping, HeightmapSpec, ObservationBuilder
 from ..robot import DEFAULT_ROBOT
 from ..sim.plant import SimPerception, SimPlant
@@ -50,43 +55,85 @@ def run_over_can(
     telemetry: str | Path | None = None,
     trace: bool = False,
     hardware_config: HardwareConfig | None = None,
-    frame_hook=None,
+    faults: FaultSpec | None = None,
+    policy_wrapper=None,
+    realtime: bool = False,
+    on_cycle=None,
+    sniff: bool = False,
 ) -> dict:
-    """One episode over the virtual CAN bus; see the module docstring."""
+    """One episode over the virtual CAN bus; see the module docstring.
+
+    ``faults`` puts a FaultRelay between the controller's channel and the
+    devices' channel (it starts acting ``faults.start`` s after the drives are
+    enabled); ``policy_wrapper`` wraps the policy (SlowPolicy, NaNPolicy);
+    ``realtime`` runs robot and controller on the wall clock instead of in
+    lockstep; ``on_cycle(controller, plant, vr)`` is called after every cycle;
+    ``sniff`` records every frame on the controller's channel with an
+    independent listener (to check the controller's CAN log against).
+    """
     plant = SimPlant(terrain, difficulty, seed, env_config)
     channel = f"e2e_{os.getpid()}_{next(_channels)}"
+    device_channel = channel + "_dev" if faults is not None else channel
     cfg = (hardware_config or HardwareConfig()).with_bus(interface="virtual", channel=channel).validate()
     policy = controller_policy(policy_spec)
+    if policy_wrapper is not None:
+        policy = policy_wrapper(policy)
     speed = plant.info["speed_command"]
     rows = []
     t_wall = time.perf_counter()
-    with VirtualRobot("virtual", channel, plant, mode="lockstep", config=cfg) as vr:
-        if frame_hook is not None:
-            frame_hook(vr)
-        ctl = FlipperController(cfg, policy, perception=SimPerception(plant), speed=speed, realtime=False, can_log=can_log, telemetry=telemetry)
+    relay = None
+    sniffed: list[can.Message] = []
+    with contextlib.ExitStack() as stack:
+        if sniff:
+            tap = can.Bus(interface="virtual", channel=channel)
+            notifier = can.Notifier(tap, [sniffed.append], timeout=0.01)
+            stack.callback(tap.shutdown)
+            stack.callback(notifier.stop)
+        vr = stack.enter_context(VirtualRobot("virtual", device_channel, plant, mode="realtime" if realtime else "lockstep", config=cfg))
+        if faults is not None:
+            # The fault window counts from the end of bring-up (see below).
+            relay = stack.enter_context(FaultRelay(channel, device_channel, dataclasses.replace(faults, start=1e9, stop=None)))
+        ctl = FlipperController(cfg, policy, perception=SimPerception(plant), speed=speed, realtime=realtime, can_log=can_log, telemetry=telemetry)
         try:
             ctl.configure()
             ctl.activate()
             plant.begin_episode()
+            if relay is not None:
+                t_on = time.monotonic() - relay._t0
+                relay.spec = dataclasses.replace(faults, start=t_on + faults.start, stop=None if faults.stop is None else t_on + faults.stop)
             counts0 = ctl._frame_counts()
             cycles = 0
             max_pitch = max_roll = 0.0
             limit = int(round(max_seconds * cfg.timing.cycle_hz))
             st = plant.status()
+            sched = RateScheduler(cfg.timing.period, cfg.timing.spin) if realtime else None
+            flipper_min, flipper_max = np.full(4, np.inf), np.full(4, -np.inf)
             while not st["done"] and cycles < limit and not ctl.supervisor.stopped:
+                if sched is not None:
+                    sched.wait()
                 ctl.step()
+                if sched is not None:
+                    sched.advance()
                 cycles += 1
                 st = plant.status()
+                flipper_min = np.minimum(flipper_min, st["flipper_position"])
+                flipper_max = np.maximum(flipper_max, st["flipper_position"])
+                if on_cycle is not None:
+                    on_cycle(ctl, plant, vr)
                 max_pitch = max(max_pitch, abs(st["pitch"]))
                 max_roll = max(max_roll, abs(st["roll"]))
                 if trace and cycles % ctl.decimation == 0:
                     rows.append({"t": st["time"], "x": st["x"], "pitch": st["pitch"], "roll": st["roll"],
                                  "flippers": [float(v) for v in st["flipper_position"]], "action": [float(v) for v in ctl.action]})
+            stopped = bool(ctl.supervisor.stopped)
+            ctl.deactivate()
             report = ctl.report(time.perf_counter() - t_wall, counts0)
             report["safety"]["events"] = [e.as_dict() for e in ctl.supervisor.events]
-            ctl.deactivate()
+            if sched is not None:
+                report["timing"]["overruns"] = sched.overruns
         finally:
             ctl.cleanup()
+    frames_final = ctl.stats.as_dict()  # after clean-up: everything the log file holds
     rec = {
         "seed": seed,
         "terrain": st["terrain"],
@@ -98,10 +145,17 @@ def run_over_can(
         "max_abs_roll": max_roll,
         "tipped": bool(st["tipped"]),
         "stuck": bool(st["stuck"]),
-        "safety_stopped": bool(ctl.supervisor.stopped),
+        "safety_stopped": stopped,
+        "flipper_min": flipper_min.tolist(),
+        "flipper_max": flipper_max.tolist(),
         "wall_seconds": time.perf_counter() - t_wall,
         "report": report,
+        "frames_final": frames_final,
     }
+    if relay is not None:
+        rec["faults"] = dataclasses.asdict(relay.counts)
+    if sniff:
+        rec["sniffed"] = sniffed
     if trace:
         rec["trace"] = rows
     return rec

@@ -1,0 +1,179 @@
+"""The fault-injection matrix (issue 5, section 3), a script.
+
+Each scenario runs the baseline controller (or a shipped policy) through the
+hardware layer on the simulator-backed virtual robot, in real time, with one
+fault injected by a FaultRelay between the controller's and the devices' CAN
+channels (or by a policy wrapper).  Each scenario states its expected reaction
+and the script checks it:
+
+- ``stop``: the supervisor brings every drive to a safe stop within
+  ``within`` s of the fault's onset (3 heartbeat periods = 0.3 s by default),
+  with a message naming ``names`` (a node or a reason);
+- ``drive``: the robot keeps driving and reaches the goal, no safety stop;
+- always: no flipper beyond its soft limits, and a complete CAN log (every
+  frame the controller sent and received is in the log file).
+
+    python -m flipperctl.tools.fault_matrix --out out/faults   # writes results.json and faults.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+
+from ..hardware.virtual.faults import FaultSpec, NaNPolicy, SlowPolicy
+from ..robot import DEFAULT_ROBOT
+from .e2e import run_over_can
+
+ONSET = 2.0  # s after the drives are enabled
+
+
+@dataclass
+class Scenario:
+    name: str
+    expect: str  # "stop" or "drive"
+    faults: FaultSpec | None = None
+    policy_wrapper: object = None
+    names: tuple[str, ...] = ()  # words one safety message must contain (any of them)
+    within: float | None = 0.3  # s from onset to the stop
+    note: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+def scenarios() -> list[Scenario]:
+    f = lambda **kw: FaultSpec(start=ONSET, **kw)  # noqa: E731
+    return [
+        Scenario("no fault", "drive", f()),
+        Scenario("drop 1% of frames", "drive", f(drop=0.01, direction="both"), note="single losses are absorbed by the TPDO and heartbeat timeouts"),
+        Scenario("drop 10% of frames", "stop", f(drop=0.1, direction="both"), names=("heartbeat", "stale"), within=None,
+                 note="two heartbeats or five TPDOs in a row are lost within seconds: stop, naming the node"),
+        Scenario("drop 50% of frames", "stop", f(drop=0.5, direction="both"), names=("heartbeat", "stale")),
+        Scenario("delay 20 ms", "drive", f(delay=0.02), note="inside the 50 ms TPDO timeout"),
+        Scenario("delay 50 ms", "stop", f(delay=0.05), names=("stale",)),
+        Scenario("duplicate 10%", "drive", f(duplicate=0.1, direction="both")),
+        Scenario("reorder 10%", "drive", f(reorder=0.1, direction="both")),
+        Scenario("corrupt 2% of payloads", "drive", f(corrupt=0.02), within=None, note="implausible TPDOs are counted and dropped"),
+        Scenario("wrong length 5%", "drive", f(wrong_length=0.05), note="malformed frames are counted and dropped"),
+        Scenario("error frames 5%", "drive", f(error_frames=0.05), note="error frames are counted"),
+        Scenario("silence front_left drive", "stop", f(silence_node=1), names=("front_left",)),
+        Scenario("freeze the IMU", "stop", f(freeze_node=10), names=("imu", "frozen")),
+        Scenario("slow policy (+60 ms per call)", "drive", None, policy_wrapper=lambda pol: SlowPolicy(pol, 0.06),
+                 note="cycles overrun while the policy runs; set-points keep flowing from the trajectory"),
+        Scenario("policy returns NaN", "drive", None, policy_wrapper=lambda pol: NaNPolicy(pol, after=40),
+                 note="each NaN action is replaced by a hold; the robot keeps its flippers and drives on"),
+    ]
+
+
+def log_check(path: Path, sniffed: list[can.Message]) -> tuple[bool, int, int]:
+    """Is every frame an independent listener saw on the controller's channel, while
+    the log was open, in the log, and nothing else?  Returns (ok, logged, seen)."""
+    key = lambda m: (round(m.timestamp, 6), m.arbitration_id, bytes(m.data), m.is_error_frame)  # noqa: E731
+    logged = [key(m) for m in can.LogReader(str(path))]
+    if not logged:
+        return False, 0, len(sniffed)
+    t0, t1 = min(k[0] for k in logged), max(k[0] for k in logged)
+    seen = [key(m) for m in sniffed if t0 <= round(m.timestamp, 6) <= t1]
+    from collections import Counter
+
+    return Counter(logged) == Counter(seen), len(logged), len(seen)
+
+
+def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", seed: int = 0, max_seconds: float = 25.0, log_dir: Path | None = None) -> dict:
+    log_dir = Path(log_dir or tempfile.mkdtemp(prefix="faults_"))
+    log = log_dir / (sc.name.replace(" ", "_").replace("%", "pct").replace("(", "").replace(")", "").replace("+", "") + ".blf")
+    rec = run_over_can(policy, terrain, 0.0, seed, max_seconds=max_seconds, can_log=log, faults=sc.faults, policy_wrapper=sc.policy_wrapper, realtime=True, sniff=True)
+    events = rec["report"]["safety"]["events"]
+    armed = [e for e in events if e["to"] == "armed"]
+    stops = [e for e in events if e["to"] in ("quick_stop", "fault", "estop")]
+    t_arm = armed[0]["time"] if armed else None
+    reaction = (stops[0]["time"] - t_arm - ONSET) if (stops and t_arm is not None) else None
+    f = DEFAULT_ROBOT.flipper
+    within_limits = bool(np.all(np.array(rec["flipper_min"]) >= f.soft_lower_limit - 0.02) and np.all(np.array(rec["flipper_max"]) <= f.soft_upper_limit + 0.02))
+    frames = rec["frames_final"]
+    log_ok, logged, expected_frames = log_check(log, rec["sniffed"])
+    checks = {"flippers within soft limits": within_limits, "CAN log complete": log_ok}
+    message = stops[0]["reason"] + (f" [{stops[0]['node']}]" if stops and stops[0]["node"] else "") if stops else ""
+    if sc.expect == "stop":
+        checks["safe stop"] = bool(stops)
+        if sc.names:
+            checks["message names the fault"] = any(n in message for n in sc.names)
+        if sc.within is not None:
+            checks[f"stop within {sc.within:.1f} s"] = reaction is not None and 0.0 <= reaction <= sc.within
+    else:
+        checks["no safety stop"] = not stops
+        checks["reached the goal"] = bool(rec["success"])
+    return {
+        "scenario": sc.name,
+        "expect": sc.expect,
+        "note": sc.note,
+        "passed": all(checks.values()),
+        "checks": checks,
+        "reaction_s": reaction,
+        "message": message,
+        "success": rec["success"],
+        "frames": {"sent": frames["sent"], "received": frames["received"], "malformed": frames["malformed"], "unknown_id": frames["unknown_id"],
+                   "error_frames": frames["error_frames"], "logged": logged, "log_expected": expected_frames},
+        "implausible_tpdos": rec["report"].get("implausible_tpdos", {}),
+        "invalid_actions": rec["report"]["safety"].get("invalid_actions", 0),
+        "overruns": rec["report"]["timing"].get("overruns"),
+        "faults_applied": rec.get("faults", {}),
+        "log": str(log),
+    }
+
+
+def markdown(results: list[dict]) -> str:
+    lines = ["| fault | expected reaction | observed | reaction time | checks |", "|---|---|---|---|---|"]
+    for r in results:
+        exp = "safe stop" if r["expect"] == "stop" else "keeps driving to the goal"
+        obs = f"stop: {r['message']}" if r["message"] else ("reached the goal" if r["success"] else "did not reach the goal")
+        extra = []
+        fr = r["frames"]
+        if fr["malformed"] or fr["unknown_id"]:
+            extra.append(f"{fr['malformed']} malformed, {fr['unknown_id']} unknown-id frames dropped")
+        if r["implausible_tpdos"]:
+            extra.append(f"implausible TPDOs dropped: {sum(r['implausible_tpdos'].values())}")
+        if fr["error_frames"]:
+            extra.append(f"{fr['error_frames']} error frames counted")
+        if r["invalid_actions"]:
+            extra.append(f"{r['invalid_actions']} invalid actions held")
+        if r["overruns"]:
+            extra.append(f"{r['overruns']} overruns")
+        if extra:
+            obs += " (" + "; ".join(extra) + ")"
+        rt = f"{1000 * r['reaction_s']:.0f} ms" if r["reaction_s"] is not None else "-"
+        checks = ", ".join(f"{k} {'ok' if v else 'FAILED'}" for k, v in r["checks"].items())
+        lines.append(f"| {r['scenario']} | {exp} | {obs} | {rt} | {checks} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="out/faults", help="folder for results.json, faults.md and the CAN logs")
+    ap.add_argument("--policy", default="baseline", help="'baseline' or an exported policy / shipped name")
+    ap.add_argument("--only", default=None, help="run only scenarios whose name contains this")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for sc in scenarios():
+        if args.only and args.only not in sc.name:
+            continue
+        r = run_scenario(sc, args.policy, log_dir=out)
+        print(f"{'PASS' if r['passed'] else 'FAIL'}  {sc.name}: {r['message'] or ('goal' if r['success'] else 'no goal')}  {r['checks']}", flush=True)
+        results.append(r)
+    (out / "results.json").write_text(json.dumps(results, indent=1, default=str))
+    (out / "faults.md").write_text(markdown(results))
+    print(markdown(results))
+    return 0 if all(r["passed"] for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
