@@ -54,6 +54,7 @@ class RxStats:
     received: int = 0  # frames from other nodes, accepted
     own: int = 0  # our own frames echoed back (receive_own_messages)
     sent: int = 0  # frames we sent (counted at send time)
+    send_errors: int = 0
     malformed: int = 0  # wrong length / impossible content, dropped
     unknown_id: int = 0  # id nobody here expects, dropped
     error_frames: int = 0
@@ -65,7 +66,7 @@ class RxStats:
 
     def as_dict(self) -> dict[str, Any]:
         return {
-            "received": self.received, "own": self.own, "sent": self.sent, "malformed": self.malformed,
+            "received": self.received, "own": self.own, "sent": self.sent, "send_errors": self.send_errors, "malformed": self.malformed,
             "unknown_id": self.unknown_id, "error_frames": self.error_frames, "remote_frames": self.remote_frames,
             "listener_errors": self.listener_errors, "receive_errors": self.receive_errors,
             "malformed_ids": {f"0x{k:03X}": v for k, v in sorted(self.malformed_ids.items())},

@@ -84,7 +84,7 @@ class TimingConfig:
     heartbeat_period: float = 0.1  # s, produced by every node and by the controller
     # A heartbeat older than this is lost (controller side and drive side alike).  It
     # must stay below three periods so that a lost node is stopped within three.
-    heartbeat_timeout: float = 0.2
+    heartbeat_timeout: float = 0.25
     tpdo_timeout_cycles: int = 5  # a TPDO older than this many of its periods is stale
     tpdo_wait: float = 0.004  # s: how long a cycle waits after SYNC for the TPDOs
     velocity_tpdo_every: int = 5  # TPDO2 (velocity actual) on every n-th SYNC: bus load

@@ -84,11 +84,20 @@ class ControllerNetwork(canopen.Network):
             if not alive:
                 raise n.exception
 
+    send_timeout = 0.005  # s: a full transmit queue must not block the cycle
+
     def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        """canopen's send_message, with a send timeout and counting."""
+        if not self.bus:
+            raise BusError("not connected to a CAN bus")
+        msg = can.Message(is_extended_id=can_id > 0x7FF, arbitration_id=can_id, data=data, is_remote_frame=remote)
         try:
-            super().send_message(can_id, data, remote)
+            with self.send_lock:
+                self.bus.send(msg, timeout=self.send_timeout)
         except can.CanError as exc:
+            self.stats.send_errors += 1
             raise BusError(f"send 0x{can_id:03X} failed: {exc}") from exc
+        self.check()
         self.stats.sent += 1
         if self.count_tx:
             n = len(data)
@@ -260,7 +269,7 @@ class FlipperController:
             self._sync.expected = frozenset(c for dev in self.devices for c in dev.required_tpdos())
             period = cfg.timing.heartbeat_period
             msg = can.Message(arbitration_id=p.HEARTBEAT_BASE + n.controller, data=[p.NMT_OPERATIONAL], is_extended_id=False)
-            self._heartbeat_task = bus.send_periodic(msg, period)
+            self._heartbeat_task = self._start_heartbeat(bus, msg, period)
             self._heartbeat_started = time.monotonic()
             started = time.monotonic()
             net.nmt.state = "OPERATIONAL"
@@ -272,6 +281,23 @@ class FlipperController:
             self._telemetry = TelemetryWriter(self.telemetry_path)
         self._set_lifecycle(Lifecycle.INACTIVE)
         logger.info("configured %d nodes on %s/%s", len(self.devices), cfg.bus.interface, cfg.bus.channel)
+
+    def _start_heartbeat(self, bus: can.BusABC, msg: can.Message, period: float) -> Any:
+        """The controller's heartbeat.  python-can's thread-based cyclic task stops for
+        good at the first failed send unless given ``on_error``; a transient error must
+        not silence our heartbeat (the drives would fault), so keep going and count."""
+        if type(bus)._send_periodic_internal is not can.BusABC._send_periodic_internal:
+            return bus.send_periodic(msg, period)  # the interface's own (e.g. socketcan BCM, in the kernel)
+
+        def on_error(exc: Exception) -> bool:
+            self.stats.send_errors += 1
+            if self.stats.send_errors == 1 or self.stats.send_errors % 100 == 0:
+                logger.error("heartbeat send failed (%d send errors so far): %s", self.stats.send_errors, exc)
+            return True
+
+        if not hasattr(bus, "_lock_send_periodic"):
+            bus._lock_send_periodic = threading.Lock()  # type: ignore[attr-defined]
+        return can.broadcastmanager.ThreadBasedCyclicSendTask(bus, bus._lock_send_periodic, msg, period, on_error=on_error)  # type: ignore[attr-defined]
 
     @staticmethod
     def _tpdo_size(dev: Device, cob: int) -> int:
@@ -477,7 +503,10 @@ class FlipperController:
         t0 = time.perf_counter()
         self._sync.begin(time.time())
         self._sync_time = time.monotonic()
-        net.sync.transmit()
+        try:
+            net.sync.transmit()
+        except BusError as exc:
+            self.supervisor.trip(SafetyState.QUICK_STOP, f"SYNC not sent: {exc}")
         # Back to back (lockstep tests) there is no deadline to keep: wait for the
         # TPDOs long enough that a busy machine cannot change the outcome.
         if not self._sync.wait(t.tpdo_wait if self.realtime else max(t.tpdo_wait, 0.1)):
@@ -539,10 +568,13 @@ class FlipperController:
                     cws = {n: int(p.Controlword.FAULT_RESET) if s.state == p.FAULT else cws[n] for n, s in samples.items()}
         self.setpoint, self.torque_limit_sent, self.track_command = setpoint, torque_limit, tracks
         # -- write
-        for i, name in enumerate(FLIPPER_NAMES):
-            self.drives[name].write(cws[name], float(setpoint[i]), torque_limit)
-        for i, name in enumerate(TRACK_NAMES):
-            self.drives[name].write(cws[name], float(tracks[i]))
+        try:
+            for i, name in enumerate(FLIPPER_NAMES):
+                self.drives[name].write(cws[name], float(setpoint[i]), torque_limit)
+            for i, name in enumerate(TRACK_NAMES):
+                self.drives[name].write(cws[name], float(tracks[i]))
+        except BusError as exc:  # the drives will see our heartbeat go, too; keep trying
+            sup.trip(SafetyState.QUICK_STOP, f"RPDO not sent: {exc}", name)
         sent = time.time()
         if self._sync.last_rx > 0:
             self.timing.latency.append(sent - self._sync.last_rx)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import struct
+import threading
+import time
 
 import can
 import numpy as np
@@ -125,3 +127,42 @@ def test_receive_errors_are_handled(robot, make_controller):
     assert ctl.stats.receive_errors >= 10
     assert ctl.supervisor.state == SafetyState.ARMED
     ctl.network.check()
+
+
+def _flaky_send(bus, fail, thread_filter):
+    original = bus.send
+    calls = {"n": 0}
+
+    def send(msg, timeout=None):
+        if thread_filter(threading.current_thread()):
+            calls["n"] += 1
+            if fail(calls["n"]):
+                raise can.CanOperationError("transmit buffer full")
+        return original(msg, timeout)
+
+    bus.send = send
+    return calls
+
+
+def test_failing_sends_trip_a_quick_stop_and_the_loop_goes_on(robot, make_controller):
+    ctl = _armed(make_controller, ConstantPolicy([0.2, 0.2, 0.2, 0.2, 1.0]))
+    _flaky_send(ctl.network.bus, lambda n: 30 <= n < 40, lambda t: t is threading.main_thread())
+    for _ in range(20):
+        ctl.step()
+    assert ctl.stats.send_errors == 10
+    assert ctl.supervisor.state == SafetyState.QUICK_STOP
+    assert "not sent" in ctl.supervisor.events[-1].reason
+    assert all(d.state == p.QUICK_STOP_ACTIVE for d in robot.drives.values())  # later quick stops got through
+
+
+def test_a_failed_heartbeat_send_does_not_silence_the_heartbeat(robot, make_controller):
+    ctl = _armed(make_controller, ConstantPolicy([0.2, 0.2, 0.2, 0.2, 1.0]))
+    calls = _flaky_send(ctl.network.bus, lambda n: n == 1, lambda t: t is not threading.main_thread())
+    end = time.monotonic() + 0.6
+    while time.monotonic() < end:
+        ctl.step()
+        time.sleep(0.01)
+    assert calls["n"] >= 5 and ctl.stats.send_errors == 1
+    assert ctl._heartbeat_task.thread.is_alive()
+    assert ctl.supervisor.state == SafetyState.ARMED  # one lost heartbeat is within the drives' timeout
+    assert all(d.state == p.OPERATION_ENABLED for d in robot.drives.values())
