@@ -5,6 +5,18 @@ supervisor, and the control loop that runs a policy exactly as the simulator
 does (onboard/ estimators, observation builder, action mapping, ruckig
 set-points).  ``virtual`` holds the virtual devices used in tests and
 benchmarks.  Never imports the simulator, pybullet or stable-baselines3.
+
+Entry points::
+
+    deploy(config, policy, duration=10.0, can_log="run.blf", telemetry="run.csv")  # what `flipper deploy` runs
+
+    with VirtualRobot(interface="virtual", channel="vcan_x", plant=NumpyPlant(), mode="lockstep") as robot:
+        with FlipperController(HardwareConfig().with_bus(channel="vcan_x"), policy) as ctl:  # configure + activate
+            report = ctl.run(duration=5.0)            # or ctl.step() per cycle
+
+``Plant`` (virtual/plant.py) is what a physics backend implements for the virtual
+devices; ``PerceptionSource`` is where a heightmap comes from; a policy is any
+callable obs -> action with ``blind`` and ``control_hz``.
 """
 
 from .config import BusConfig, HardwareConfig, NodeConfig, SafetyConfig, TimingConfig, UnitsConfig

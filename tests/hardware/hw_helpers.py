@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+
 def wait_for(predicate: Callable[[], bool], timeout: float, step: Callable[[], None] | None = None) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
