@@ -123,11 +123,11 @@ class UnitsConfig:
     from each drive at configure time.  Encoder resolutions are properties of the
     installed drives, not of the robot description."""
 
-    flipper_counts_per_rev: int = 65536  # absolute encoder at the flipper axis
-    track_counts_per_m: float = 20000.0  # belt travel
+    flipper_counts_per_rev: int = DEFAULT_ROBOT.flipper.encoder_counts_per_rev  # absolute encoder at the flipper axis
+    track_counts_per_m: float = DEFAULT_ROBOT.track.encoder_counts_per_m  # belt travel
     # Rated torque of the track drives (assumed; the flipper drives' rated torque is the
     # robot's flipper max_torque, so that 1000 per mille is the gearbox rating).
-    track_rated_torque: float = 40.0
+    track_rated_torque: float = DEFAULT_ROBOT.track.rated_torque
 
     def validate(self) -> None:
         _check(isinstance(self.flipper_counts_per_rev, int) and self.flipper_counts_per_rev >= 360, "units.flipper_counts_per_rev", f"must be an int >= 360, got {self.flipper_counts_per_rev!r}")

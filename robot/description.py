@@ -77,6 +77,8 @@ class TrackSpec:
     max_speed: float = _pos(0.4)  # m/s belt speed
     max_acceleration: float = _pos(1.0)  # assumed, m/s^2
     max_yaw_rate: float = _pos(0.5)  # rad/s, turning on the spot
+    encoder_counts_per_m: float = _pos(20000.0)  # assumed: belt travel per motor encoder count
+    rated_torque: float = _pos(40.0)  # assumed, N m: the drive's torque unit (0x6076) for the belt motors
 
     def __post_init__(self) -> None:
         _require_positive("track", self)
@@ -110,6 +112,7 @@ class FlipperSpec:
     # between min_torque (soft) and max_torque (stiff).
     max_torque: float = _pos(80.0)  # assumed, N m, gearbox rating
     min_torque: float = _pos(15.0)  # assumed, N m, softest compliance setting
+    encoder_counts_per_rev: int = 65536  # assumed: absolute encoder on the flipper axis
 
     def __post_init__(self) -> None:
         _require_positive("flipper", self)

@@ -133,9 +133,7 @@ class SensorConfig:
     accel_bias: float = 0.1  # m/s^2 max |bias|
     orientation_noise: float = 0.005  # rad std of the IMU's own orientation output
     flipper_encoder_noise: float = 0.002  # rad std
-    flipper_encoder_counts: int = 65536  # per revolution at the flipper (absolute encoder)
     torque_noise: float = 1.0  # N m std (from motor current)
-    track_encoder_counts_per_m: float = 20000.0
     track_speed_noise: float = 0.005  # m/s std
     heightmap_noise: float = 0.01  # m std per cell
     heightmap_dropout: float = 0.02  # probability a cell is missing
@@ -151,8 +149,6 @@ class SensorConfig:
             _check_range(f"sensors.{f.name}", getattr(self, f.name), 0.0)
         _check_range("sensors.heightmap_dropout", self.heightmap_dropout, 0.0, 1.0)
         _check_range("sensors.heightmap_hz", self.heightmap_hz, 0.1)
-        if self.flipper_encoder_counts < 1:
-            raise ConfigError(f"sensors.flipper_encoder_counts must be >= 1, got {self.flipper_encoder_counts}")
         hm = self.heightmap
         for name in ("length", "width", "resolution"):
             _check_range(f"sensors.heightmap.{name}", getattr(hm, name), 1e-3)

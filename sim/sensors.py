@@ -62,8 +62,9 @@ class SimSensors:
         self.heightmap_spec = hm
         gx, gy = hm.cell_centres()
         self._grid = np.column_stack([gx.ravel(), gy.ravel()])
-        self._counts_per_rad = config.flipper_encoder_counts / (2.0 * math.pi)
-        self._track_counts = config.track_encoder_counts_per_m
+        # Encoder resolutions are the robot's (robot/description.py), as on the drives.
+        self._counts_per_rad = world.robot.flipper.encoder_counts_per_rev / (2.0 * math.pi)
+        self._track_counts = world.robot.track.encoder_counts_per_m
 
     def read(self, rng: np.random.Generator, st: TrueState | None = None) -> SensorReading:
         w = self.world

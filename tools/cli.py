@@ -130,12 +130,11 @@ def _add_bench(sub) -> None:
     s.add_argument("--terrain", default="mixed", help="terrain family (default: mixed)")
     s.add_argument("--repeats", type=int, default=3, help="alternating repeats, the median is reported (default: 3)")
     s.set_defaults(func=_bench_sim)
-    try:
-        from .hardware_commands import register_bench
+    h = bsub.add_parser("hardware", help="control-loop timing against the virtual robot (60 s at 100 Hz)", description="Period jitter, TPDO-to-RPDO latency and bus load of the deploy loop against the virtual robot in real time.")
+    from .bench_hardware import add_arguments, run
 
-        register_bench(bsub)
-    except ImportError:
-        pass
+    add_arguments(h)
+    h.set_defaults(func=run)
 
 
 def _bench_sim(args) -> int:
@@ -180,12 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval(sub)
     _add_export(sub)
     _add_bench(sub)
-    try:
-        from .hardware_commands import register
+    from .hardware_commands import register
 
-        register(sub)
-    except ImportError:
-        pass
+    register(sub)
     return parser
 
 

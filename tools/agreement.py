@@ -1,0 +1,77 @@
+"""Simulator-only evaluation vs the same policy over CAN (issue 5, section 2), a script.
+
+For each seed, the same course, randomisation and start pose are driven twice:
+once by `flipper eval`'s episode runner straight in the simulator, once through
+the hardware layer over the virtual CAN bus on the simulator-backed robot
+(lockstep).  Prints both success rates, the per-seed disagreements and the
+sim-to-real gap on the `shifted` plant; writes a JSON file.
+
+    python -m flipperctl.tools.agreement --policy shipped --seeds 20 --out out/agreement.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..policies.evaluation import load_suite, make_eval_env, resolve_policy, run_episode
+from .e2e import run_over_can
+
+
+def compare(policy: str, suite_name: str, seeds: int, first_seed: int) -> dict:
+    suite = load_suite(suite_name)
+    entry = suite["entry"][0]
+    env = make_eval_env(entry["terrain"], entry["difficulty"], entry.get("config"))
+    pol = resolve_policy(policy, env)
+    rows = []
+    try:
+        for i in range(seeds):
+            seed = first_seed + i
+            t0 = time.time()
+            sim = run_episode(env, pol, seed)
+            t1 = time.time()
+            can_rec = run_over_can(policy, entry["terrain"], entry["difficulty"], seed, env_config=entry.get("config"))
+            rows.append({
+                "seed": seed, "terrain": sim["terrain"], "difficulty": sim["difficulty"],
+                "sim_success": sim["success"], "can_success": can_rec["success"],
+                "sim_time": sim["time_to_goal"], "can_time": can_rec["time_to_goal"],
+                "sim_max_pitch_deg": float(np.degrees(sim["max_abs_pitch"])), "can_max_pitch_deg": float(np.degrees(can_rec["max_abs_pitch"])),
+                "can_safety_stopped": can_rec["safety_stopped"],
+                "sim_wall_s": round(t1 - t0, 2), "can_wall_s": round(can_rec["wall_seconds"], 2),
+            })
+            print(f"{suite_name} seed {seed}: sim {'ok' if sim['success'] else '--'}  can {'ok' if can_rec['success'] else '--'}  {sim['terrain']} d={sim['difficulty']:.2f}", flush=True)
+    finally:
+        env.close()
+    sim_rate = float(np.mean([r["sim_success"] for r in rows]))
+    can_rate = float(np.mean([r["can_success"] for r in rows]))
+    return {
+        "suite": suite_name, "policy": policy, "seeds": seeds, "first_seed": first_seed,
+        "sim_success_rate": sim_rate, "can_success_rate": can_rate, "difference_points": round(100 * (can_rate - sim_rate), 1),
+        "disagreements": [r for r in rows if r["sim_success"] != r["can_success"]], "episodes": rows,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--policy", default="shipped", help="'shipped', 'baseline' or an exported policy folder")
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--first-seed", type=int, default=20000, help="first seed (default: nominal's held-out seeds)")
+    ap.add_argument("--suites", nargs="+", default=["nominal", "shifted"])
+    ap.add_argument("--out", default="out/agreement.json")
+    args = ap.parse_args(argv)
+    results = [compare(args.policy, s, args.seeds, args.first_seed) for s in args.suites]
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(results, indent=1))
+    for r in results:
+        print(f"{r['suite']}: sim {100 * r['sim_success_rate']:.0f}%  over CAN {100 * r['can_success_rate']:.0f}%  "
+              f"(difference {r['difference_points']:+.0f} points, {len(r['disagreements'])} seeds disagree)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
