@@ -543,7 +543,14 @@ class FlipperController:
                 pos, _ = self.trajectory.step()
                 tracks = sup.limit_tracks(*self._track_request, t.period)
             else:
-                pos = self.trajectory.position
+                # Enabling: until a drive reports OPERATION ENABLED its set-point follows its
+                # measured position, so the first CSP target it acts on is where the flipper
+                # is (a sagging flipper would otherwise make the target jump at enable).
+                pos = self.trajectory.position.copy()
+                for i, name in enumerate(FLIPPER_NAMES):
+                    if name not in self._enabled:
+                        pos[i] = r.flipper_position[i]
+                self.trajectory.reset(pos)
                 tracks = sup.limit_tracks(0.0, 0.0, t.period)
             setpoint, torque_limit = sup.limit_flippers(pos, self.torque_limit)
             cws = {}
