@@ -166,7 +166,7 @@ DEFAULT_RANDOMIZATION: dict[str, tuple[float, float]] = {
     "track_traction": (0.95, 1.05),  # extra scale of the belt's friction along the belt
     "flipper_strength": (0.8, 1.2),  # scale of the torque the flipper motors reach
     "compliance": (0.9, 1.1),  # scale of the commanded flipper torque limit
-    "latency": (0.0, 0.04),  # s, actuation latency
+    "latency": (0.01, 0.04),  # s, actuation latency (the deploy loop adds one 10 ms cycle: never less)
     "control_jitter": (0.0, 0.1),  # probability a control period is one physics step longer or shorter
     "imu_noise": (0.5, 1.5),  # scale of IMU white noise
     "imu_bias": (0.0, 1.0),  # scale of the IMU bias drawn per episode
