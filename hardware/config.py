@@ -151,10 +151,14 @@ class SafetyConfig:
     velocity_margin: float = 5.0  # x max flipper / track speed: a velocity reading is garbage
     # Seconds the drives hold still (tracks stopped) before voltage is removed on deactivate.
     stop_hold_time: float = 0.3
+    # This many IMU samples in a row with bit-identical gyro and accelerometer payloads
+    # mean the IMU is frozen (0 switches the check off, e.g. for a noise-free test plant).
+    imu_freeze_samples: int = 20
 
     def validate(self) -> None:
         for name in ("action_tolerance", "position_margin", "gyro_range", "accel_range", "stop_hold_time"):
             _finite_positive(getattr(self, name), f"safety.{name}")
+        _check(isinstance(self.imu_freeze_samples, int) and self.imu_freeze_samples >= 0, "safety.imu_freeze_samples", f"must be an int >= 0, got {self.imu_freeze_samples!r}")
         for name in ("torque_margin", "velocity_margin"):
             value = getattr(self, name)
             _check(isinstance(value, (int, float)) and math.isfinite(value) and value >= 1.0, f"safety.{name}", f"must be >= 1, got {value!r}")

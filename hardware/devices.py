@@ -56,6 +56,7 @@ class NodeHealth:
     nmt_state: int | None = None
     tpdo_times: dict[int, float] | None = None  # COB-ID -> monotonic time of last accepted frame
     tpdo_periods: dict[int, float] | None = None  # COB-ID -> nominal period (s)
+    problem: str | None = None  # a fault the device layer detected in the data itself (a frozen sensor)
 
 
 class Device(abc.ABC):
@@ -330,6 +331,12 @@ class Imu(CanopenDevice):
         self.time = -math.inf
         self._latest = [self.gyro, self.accel, self.rpy]
         self._latest_time = [-math.inf] * 3
+        # A live IMU's gyro and accelerometer never repeat all six raw readings
+        # exactly for long (noise, vibration); frames that keep coming with the same
+        # payload are a frozen sensor or a stuck gateway, not a robot at rest.
+        self._freeze_limit = config.safety.imu_freeze_samples
+        self._last_raw: list[bytes | None] = [None, None]
+        self._repeats = [0, 0]
 
     def configure(self) -> None:
         self._check_device_type(None)
@@ -348,6 +355,14 @@ class Imu(CanopenDevice):
                 values = np.array(st.unpack_from(data), dtype=float) * lsb
                 if np.max(np.abs(values)) > limit:
                     return False
+                if k < 2 and self._freeze_limit > 0:
+                    raw = bytes(data)
+                    self._repeats[k] = self._repeats[k] + 1 if raw == self._last_raw[k] else 0
+                    self._last_raw[k] = raw
+                    if min(self._repeats) >= self._freeze_limit:
+                        self.health.problem = f"IMU data frozen ({min(self._repeats)} identical gyro and accelerometer samples)"
+                        return False  # frozen data is not fresh data
+                    self.health.problem = None
                 self._latest[k] = values
                 self._latest_time[k] = now
                 return True

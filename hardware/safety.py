@@ -139,6 +139,8 @@ class SafetySupervisor:
         t = self.config.timing
         out: list[tuple[str, str]] = []
         for h in health:
+            if h.problem:
+                out.append((h.name, h.problem))
             age = now - h.heartbeat_time
             if age > t.heartbeat_timeout:
                 out.append((h.name, f"heartbeat lost ({'never seen' if math.isinf(age) else f'{age * 1000:.0f} ms old'}, timeout {t.heartbeat_timeout * 1000:.0f} ms)"))

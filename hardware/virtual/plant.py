@@ -77,9 +77,9 @@ class NumpyPlantConfig:
     flipper_friction: float = 1.0  # N m s/rad viscous
     track_time_constant: float = 0.05  # s, belt velocity loop
     substep: float = 0.001  # s, internal integration step
-    # Sensor noise (standard deviations) and its seed; zero noise by default.
-    gyro_noise: float = 0.0
-    accel_noise: float = 0.0
+    # Sensor noise (standard deviations) and its seed; a little IMU noise, none elsewhere.
+    gyro_noise: float = 0.003  # a live IMU is never bit-identical twice (the frozen-IMU check relies on it)
+    accel_noise: float = 0.03
     orientation_noise: float = 0.0
     encoder_noise: float = 0.0
     torque_noise: float = 0.0
