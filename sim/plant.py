@@ -37,6 +37,7 @@ class SimPlant(Plant):
         self._time_debt = 0.0
         self._queue: deque = deque()
         self.time = 0.0
+        self.keep_open = False  # set to replay or inspect the world after the run
         self.reset()
 
     # -- Plant ------------------------------------------------------------------
@@ -90,6 +91,11 @@ class SimPlant(Plant):
         return self.env.sensors.read(self.env.np_random)
 
     def close(self) -> None:
+        if not self.keep_open:  # the virtual robot closes its plant when it stops
+            self.env.close()
+
+    def release(self) -> None:
+        """Close the simulator even if ``keep_open`` kept it alive past the run."""
         self.env.close()
 
     # -- ground truth for evaluation ------------------------------------------------

@@ -60,6 +60,7 @@ def run_over_can(
     realtime: bool = False,
     on_cycle=None,
     sniff: bool = False,
+    keep_plant: dict | None = None,
 ) -> dict:
     """One episode over the virtual CAN bus; see the module docstring.
 
@@ -69,9 +70,14 @@ def run_over_can(
     ``realtime`` runs robot and controller on the wall clock instead of in
     lockstep; ``on_cycle(controller, plant, vr)`` is called after every cycle;
     ``sniff`` records every frame on the controller's channel with an
-    independent listener (to check the controller's CAN log against).
+    independent listener (to check the controller's CAN log against);
+    ``keep_plant`` (a dict) receives the still open SimPlant under "plant"
+    (the caller releases it).
     """
     plant = SimPlant(terrain, difficulty, seed, env_config)
+    if keep_plant is not None:
+        plant.keep_open = True
+        keep_plant["plant"] = plant
     channel = f"e2e_{os.getpid()}_{next(_channels)}"
     device_channel = channel + "_dev" if faults is not None else channel
     cfg = (hardware_config or HardwareConfig()).with_bus(interface="virtual", channel=channel).validate()
