@@ -9,6 +9,7 @@ env step / raw physics steps/s.
 
 from __future__ import annotations
 
+import os
 import platform
 import time
 
@@ -47,6 +48,7 @@ def _env_rate(env: FlipperEnv, seconds: float, seed: int) -> tuple[float, int]:
 
 def run(seconds: float = 10.0, terrain: str = "mixed", seed: int = 0, repeats: int = 3) -> dict:
     """Median of ``repeats`` alternating measurements of both rates."""
+    load = round(os.getloadavg()[0], 2)
     env = FlipperEnv(terrain=terrain)
     try:
         env.reset(seed=seed)
@@ -72,7 +74,33 @@ def run(seconds: float = 10.0, terrain: str = "mixed", seed: int = 0, repeats: i
             "seconds_per_measurement": seconds,
             "repeats": repeats,
             "episodes_reset_during_run": eps,
-            "machine": f"{platform.machine()} {platform.processor() or ''} Python {platform.python_version()}".strip(),
+            "machine": f"{os.cpu_count()} cores, {platform.machine()}, Python {platform.python_version()}",
+            "load_at_start": load,
         }
     finally:
         env.close()
+
+
+TARGETS = {"ratio": 0.70, "env_steps_per_s": 600.0}
+
+
+def markdown(res: dict, command: str) -> str:
+    ok = {k: res[k] >= v for k, v in TARGETS.items()}
+    return "\n".join([
+        "## Simulator throughput (issue 2)",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Machine: {res['machine']}, one process (one core); load average {res.get('load_at_start', 'n/a')} at start.",
+        "",
+        "| figure | value | target |",
+        "|---|---|---|",
+        f"| env steps/s (20 Hz control, all sensors, filters, heightmap, randomisation) | {res['env_steps_per_s']:.0f} | >= 600 ({'met' if ok['env_steps_per_s'] else 'not met'}) |",
+        f"| raw pybullet physics steps/s (same robot and course, no Python work) | {res['raw_physics_steps_per_s']:.0f} | |",
+        f"| ratio (env steps/s x {res['physics_steps_per_env_step']} physics steps per env step / raw) | {res['ratio']:.2f} | >= 0.70 ({'met' if ok['ratio'] else 'not met'}) |",
+        f"| real-time factor | {res['real_time_factor']:.1f} | |",
+        "",
+        f"Median of {res['repeats']} alternating measurements ({res['seconds_per_measurement']} s env, half that raw), terrain `{res['terrain']}`, "
+        f"{res['episodes_reset_during_run']} episode resets included.",
+        "",
+    ])

@@ -19,7 +19,6 @@ import argparse
 import json
 import os
 import platform
-import re
 import sys
 import time
 from pathlib import Path
@@ -100,10 +99,9 @@ def markdown(runs: list[dict[str, Any]], command: str) -> str:
 
 def update_section(path: Path, text: str) -> None:
     """Replace (or append) only the hardware section of a markdown file."""
-    old = path.read_text() if path.exists() else "# Benchmarks\n\n"
-    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    new = pattern.sub(lambda _: text + "\n", old) if pattern.search(old) else old.rstrip("\n") + "\n\n" + text + "\n"
-    path.write_text(new)
+    from .benchmarks_md import update_section as update
+
+    update(path, SECTION, text)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

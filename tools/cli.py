@@ -129,6 +129,7 @@ def _add_bench(sub) -> None:
     s.add_argument("--seconds", type=float, default=10.0, help="seconds per measurement (default: 10)")
     s.add_argument("--terrain", default="mixed", help="terrain family (default: mixed)")
     s.add_argument("--repeats", type=int, default=3, help="alternating repeats, the median is reported (default: 3)")
+    s.add_argument("--markdown", default=None, metavar="FILE", help="also write the figures into this file's simulator section (e.g. BENCHMARKS.md)")
     s.set_defaults(func=_bench_sim)
     h = bsub.add_parser("hardware", help="control-loop timing against the virtual robot (60 s at 100 Hz)", description="Period jitter, TPDO-to-RPDO latency and bus load of the deploy loop against the virtual robot in real time.")
     from .bench_hardware import add_arguments, run
@@ -141,6 +142,11 @@ def _bench_sim(args) -> int:
     from ..sim.benchmark import run
 
     res = run(seconds=args.seconds, terrain=args.terrain, repeats=args.repeats)
+    if args.markdown:
+        from ..sim.benchmark import markdown
+        from .benchmarks_md import update_section
+
+        update_section(Path(args.markdown), "## Simulator throughput (issue 2)", markdown(res, "flipper " + " ".join(sys.argv[1:])))
     if args.json:
         print(json.dumps(res))
     else:
