@@ -29,8 +29,6 @@ import numpy as np
 
 Policy = Callable[[np.ndarray], np.ndarray]
 SUITE_DIR = Path(__file__).resolve().parent / "suites"
-SHIPPED_DIR = Path(__file__).resolve().parent / "shipped"
-SHIPPED = {"shipped-td3": "td3_mixed", "shipped-a2c": "a2c_mixed", "shipped": "td3_mixed"}
 
 
 def run_episode(env, policy: Policy, seed: int, options: dict | None = None, max_steps: int | None = None, trace: bool = False) -> dict:
@@ -97,10 +95,9 @@ def resolve_policy(spec: str, env) -> Policy:
         from .baseline import BaselineController
 
         return BaselineController(u.builder, u.mapping, u.config.physics.control_hz)
-    from .runtime import load_policy
+    from .runtime import load_policy, policy_path
 
-    path = SHIPPED_DIR / SHIPPED[spec] if spec in SHIPPED else Path(spec)
-    pol = load_policy(path, u.robot)
+    pol = load_policy(policy_path(spec), u.robot)
     if pol.obs_size != u.builder.size:
         raise ValueError(f"policy {spec} expects {pol.obs_size} observations, the environment gives {u.builder.size} (blind mismatch?)")
     return pol

@@ -35,6 +35,16 @@ _ACTIVATIONS = {
 }
 
 
+# Policies shipped with the package (policies/shipped/NAME/), by the names the CLI accepts.
+SHIPPED_DIR = Path(__file__).resolve().parent / "shipped"
+SHIPPED = {"shipped": "td3_mixed", "shipped-td3": "td3_mixed", "shipped-a2c": "a2c_mixed"}
+
+
+def policy_path(spec: str | Path) -> Path:
+    """A shipped policy's folder for its name, else ``spec`` as a path."""
+    return SHIPPED_DIR / SHIPPED[spec] if spec in SHIPPED else Path(spec)
+
+
 class PolicyLoadError(ValueError):
     """The file is not an exported policy this robot may run; the message says why."""
 

@@ -15,11 +15,10 @@ from pathlib import Path
 
 
 def _policy_spec(name: str) -> str:
-    from ..policies.evaluation import SHIPPED, SHIPPED_DIR
+    from ..policies.runtime import SHIPPED, policy_path
 
-    if name in SHIPPED and not (SHIPPED_DIR / SHIPPED[name] / "policy.json").exists():
-        print(f"(no shipped policy at {SHIPPED_DIR / SHIPPED[name]}: using the baseline controller)")
-        return "baseline"
+    if name in SHIPPED and not (policy_path(name) / "policy.json").exists():
+        raise FileNotFoundError(f"no shipped policy at {policy_path(name)}; give --policy baseline or an exported policy folder")
     return name
 
 

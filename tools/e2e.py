@@ -25,23 +25,10 @@ from ..hardware.controller import FlipperController
 from ..hardware.timing import RateScheduler
 from ..hardware.virtual import VirtualRobot
 from ..hardware.virtual.faults import FaultRelay, FaultSpec
-from ..onboard import ActionMapping, HeightmapSpec, ObservationBuilder
-from ..robot import DEFAULT_ROBOT
 from ..sim.plant import SimPerception, SimPlant
+from .e2e_policy import controller_policy
 
 _channels = itertools.count()
-
-
-def controller_policy(spec: str):
-    """'baseline', 'shipped-td3' / 'shipped-a2c' / 'shipped', or an exported policy folder."""
-    if spec == "baseline":
-        from ..policies.baseline import BaselineController
-
-        return BaselineController(ObservationBuilder(DEFAULT_ROBOT, HeightmapSpec(), 5), ActionMapping(DEFAULT_ROBOT))
-    from ..policies.evaluation import SHIPPED, SHIPPED_DIR
-    from ..policies.runtime import load_policy
-
-    return load_policy(SHIPPED_DIR / SHIPPED[spec] if spec in SHIPPED else Path(spec))
 
 
 def run_over_can(

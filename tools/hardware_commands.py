@@ -83,6 +83,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "cycle per SYNC (default: realtime)")
     d.add_argument("--rt-priority", type=int, default=0, metavar="N",
                    help="run the loop under SCHED_FIFO priority N (1-99; needs CAP_SYS_NICE); 0 keeps normal scheduling (default: 0)")
+    g = d.add_argument_group("plant of the in-process virtual robot")
+    g.add_argument("--plant", choices=("numpy", "sim"), default="numpy",
+                   help="numpy: simple joint and track dynamics; sim: the pybullet simulator on a course, with its heightmap "
+                        "as the perception source (the run ends at the goal, a tip-over or when stuck) (default: numpy)")
+    g.add_argument("--terrain", default="mixed", help="with --plant sim: terrain family (default: mixed)")
+    g.add_argument("--difficulty", type=float, nargs=2, default=(0.0, 1.0), metavar=("LOW", "HIGH"), help="with --plant sim: difficulty range (default: 0 1)")
+    g.add_argument("--seed", type=int, default=0, help="with --plant sim: course seed, as in `flipper eval` (default: 0)")
     d.set_defaults(func=deploy_main)
 
     v = subparsers.add_parser(
@@ -115,14 +122,15 @@ def _config(args: argparse.Namespace):
 
 
 def load_policy_arg(spec: str) -> Any:
-    """Built-in name, or an exported policy path (the inference runtime is imported only here)."""
+    """Built-in name, a shipped policy ('shipped', 'shipped-td3', 'shipped-a2c'), 'baseline',
+    or an exported policy path (the inference runtime is imported only here)."""
     from ..hardware.policy import BUILTIN
 
     if spec in BUILTIN:
         return BUILTIN[spec]()
-    from ..policies.runtime import load_policy  # lazy: only for a file
+    from .e2e_policy import controller_policy  # lazy: only for a file or a shipped name
 
-    return load_policy(spec)
+    return controller_policy(spec)
 
 
 def _stop_on_signals(stop: threading.Event) -> Callable[[], None]:
@@ -160,14 +168,33 @@ def deploy_main(args: argparse.Namespace) -> int:
     restore = _stop_on_signals(stop)
     if args.rt_priority:
         set_realtime_priority(args.rt_priority)
+    plant = perception = None
+    speed = args.speed
+    if args.plant == "sim":
+        if not virtual:
+            print("flipper deploy: --plant sim needs the in-process virtual robot", file=sys.stderr)
+            return 2
+        from ..sim.plant import SimPerception, SimPlant  # the simulator only when asked for
+
+        plant = SimPlant(args.terrain, tuple(args.difficulty), args.seed)
+        perception = SimPerception(plant)
+        speed = speed or plant.info["speed_command"]
+        duration = args.duration if args.duration is not None else 90.0
+        _watch_episode(plant, stop)
     try:
-        report = deploy(config, policy, duration=duration, speed=args.speed, can_log=args.log, telemetry=args.telemetry,
-                        virtual_robot=virtual, robot_mode=args.robot_mode, stop=stop)
+        report = deploy(config, policy, duration=duration, speed=speed, can_log=args.log, telemetry=args.telemetry,
+                        virtual_robot=virtual, robot_mode=args.robot_mode, stop=stop, plant=plant, perception=perception)
     except HardwareError as exc:
         print(f"flipper deploy: {exc}", file=sys.stderr)
         return 2
     finally:
         restore()
+    if plant is not None:
+        st = plant.status()
+        report["episode"] = {k: st[k] for k in ("terrain", "difficulty", "x", "goal_x", "goal_reached", "tipped", "stuck", "time")}
+        print(f"course {st['terrain']} (difficulty {st['difficulty']:.2f}): "
+              + ("reached the goal" if st["goal_reached"] else "tipped over" if st["tipped"] else "stuck" if st["stuck"] else "did not finish")
+              + f" after {st['time']:.1f} s, x = {st['x']:.2f} of {st['goal_x']:.2f} m")
     text = json.dumps(report, indent=2, default=str)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -179,6 +206,18 @@ def deploy_main(args: argparse.Namespace) -> int:
     for e in report["safety"]["events"]:
         print(f"  safety {e['from']} -> {e['to']}{' [' + e['node'] + ']' if e['node'] else ''}: {e['reason']}")
     return 0 if report["ok"] else 1
+
+
+def _watch_episode(plant: Any, stop: threading.Event) -> None:
+    """Ends the run when the simulated episode is over (goal, tip-over, stuck)."""
+
+    def watch() -> None:
+        while not stop.is_set():
+            if getattr(plant, "episode_start", None) is not None and plant.time > 1.0 and plant.status()["done"]:
+                stop.set()
+            time.sleep(0.05)
+
+    threading.Thread(target=watch, name="episode watch", daemon=True).start()
 
 
 def virtual_robot_main(args: argparse.Namespace) -> int:
