@@ -213,9 +213,10 @@ class FlipperEnv(gym.Env):
             "invalid_action": bool(invalid),
             "time": t,
             "goal_x": self.course.goal_x,
+            # Read by stable-baselines3's Monitor at the end of an episode, which may be a
+            # truncation by the TimeLimit wrapper: so it is in every step's info.
+            "is_success": bool(goal),
         }
-        if terminated:
-            info["is_success"] = bool(goal)  # read by stable-baselines3's Monitor and EvalCallback
         return obs, reward, terminated, False, info
 
     def render(self) -> np.ndarray | None:

@@ -122,3 +122,17 @@ def test_render_and_episode_recorder_write_an_mp4(tmp_path):
     cap = cv2.VideoCapture(str(env.written[0]))
     assert cap.isOpened() and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) >= 4
     cap.release()
+
+
+def test_success_flag_is_in_every_step_info_for_monitor_on_truncation():
+    from stable_baselines3.common.monitor import Monitor
+
+    env = Monitor(gym.make("Flipper-Flat-v0", max_episode_steps=5), info_keywords=("is_success",))
+    try:
+        env.reset(seed=0)
+        for _ in range(5):
+            _, _, term, trunc, info = env.step(np.zeros(5, dtype=np.float32))
+        assert trunc and not term
+        assert info["episode"]["is_success"] is False
+    finally:
+        env.close()
