@@ -85,7 +85,7 @@ class TimingConfig:
     # A heartbeat older than this is lost (controller side and drive side alike).  It
     # must stay below three periods so that a lost node is stopped within three.
     heartbeat_timeout: float = 0.25
-    tpdo_timeout_cycles: int = 5  # a TPDO older than this many of its periods is stale
+    tpdo_timeout_cycles: int = 4  # a TPDO older than this many of its periods is stale (data never 50 ms old)
     tpdo_wait: float = 0.004  # s: how long a cycle waits after SYNC for the TPDOs
     velocity_tpdo_every: int = 5  # TPDO2 (velocity actual) on every n-th SYNC: bus load
     bring_up_timeout: float = 2.0  # s for NMT, heartbeats and enabling the drives

@@ -23,7 +23,7 @@ import dataclasses
 import json
 import sys
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import can
@@ -39,13 +39,13 @@ ONSET = 2.0  # s after the drives are enabled
 @dataclass
 class Scenario:
     name: str
-    expect: str  # "stop" or "drive"
+    expect: str  # "stop", "drive", or "safe" (either, but a stop must name the node)
     faults: FaultSpec | None = None
     policy_wrapper: object = None
     names: tuple[str, ...] = ()  # words one safety message must contain (any of them)
     within: float | None = 0.3  # s from onset to the stop
     note: str = ""
-    extra: dict = field(default_factory=dict)
+    counted: str | None = None  # the report counter that must show the fault: malformed, implausible, error_frames, invalid_actions, overruns
 
 
 def scenarios() -> list[Scenario]:
@@ -60,14 +60,17 @@ def scenarios() -> list[Scenario]:
         Scenario("delay 50 ms", "stop", f(delay=0.05), names=("stale",)),
         Scenario("duplicate 10%", "drive", f(duplicate=0.1, direction="both")),
         Scenario("reorder 10%", "drive", f(reorder=0.1, direction="both")),
-        Scenario("corrupt 2% of payloads", "drive", f(corrupt=0.02), within=None, note="implausible TPDOs are counted and dropped"),
-        Scenario("wrong length 5%", "drive", f(wrong_length=0.05), note="malformed frames are counted and dropped"),
-        Scenario("error frames 5%", "drive", f(error_frames=0.05), note="error frames are counted"),
+        Scenario("corrupt 2% of payloads", "safe", f(corrupt=0.02), names=("front", "rear", "left", "right", "imu"), within=None, counted="implausible",
+                 note="out-of-range values are counted and dropped; a corrupted statusword that still decodes (say, to a drive that "
+                      "left OPERATION ENABLED) cannot be told from a real one, and stops the robot, naming the drive"),
+        Scenario("wrong length 5%", "safe", f(wrong_length=0.05), names=("heartbeat", "stale"), within=None, counted="malformed",
+                 note="malformed frames are counted and dropped; two malformed heartbeats in a row from one node are a lost heartbeat"),
+        Scenario("error frames 5%", "drive", f(error_frames=0.05), counted="error_frames", note="error frames are counted"),
         Scenario("silence front_left drive", "stop", f(silence_node=1), names=("front_left",)),
         Scenario("freeze the IMU", "stop", f(freeze_node=10), names=("imu", "frozen")),
-        Scenario("slow policy (+60 ms per call)", "drive", None, policy_wrapper=lambda pol: SlowPolicy(pol, 0.06),
+        Scenario("slow policy (+60 ms per call)", "drive", None, policy_wrapper=lambda pol: SlowPolicy(pol, 0.06), counted="overruns",
                  note="cycles overrun while the policy runs; set-points keep flowing from the trajectory"),
-        Scenario("policy returns NaN", "drive", None, policy_wrapper=lambda pol: NaNPolicy(pol, after=40),
+        Scenario("policy returns NaN", "drive", None, policy_wrapper=lambda pol: NaNPolicy(pol, after=40), counted="invalid_actions",
                  note="each NaN action is replaced by a hold; the robot keeps its flippers and drives on"),
     ]
 
@@ -107,9 +110,21 @@ def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", 
             checks["message names the fault"] = any(n in message for n in sc.names)
         if sc.within is not None:
             checks[f"stop within {sc.within:.1f} s"] = reaction is not None and 0.0 <= reaction <= sc.within
-    else:
+    elif sc.expect == "drive":
         checks["no safety stop"] = not stops
         checks["reached the goal"] = bool(rec["success"])
+    else:  # safe: either outcome, but a stop says which node
+        if stops:
+            checks["stop names the node"] = any(n in message for n in sc.names)
+    counters = {
+        "malformed": frames["malformed"] + frames["unknown_id"],
+        "implausible": sum(rec["report"].get("implausible_tpdos", {}).values()),
+        "error_frames": frames["error_frames"],
+        "invalid_actions": rec["report"]["safety"].get("invalid_actions", 0),
+        "overruns": rec["report"]["timing"].get("overruns") or 0,
+    }
+    if sc.counted:
+        checks[f"{sc.counted} counted"] = counters[sc.counted] > 0
     return {
         "scenario": sc.name,
         "expect": sc.expect,
@@ -132,7 +147,7 @@ def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", 
 def markdown(results: list[dict]) -> str:
     lines = ["| fault | expected reaction | observed | reaction time | checks |", "|---|---|---|---|---|"]
     for r in results:
-        exp = "safe stop" if r["expect"] == "stop" else "keeps driving to the goal"
+        exp = {"stop": "safe stop", "drive": "keeps driving to the goal", "safe": "counted; drives on or stops safely"}[r["expect"]]
         obs = f"stop: {r['message']}" if r["message"] else ("reached the goal" if r["success"] else "did not reach the goal")
         extra = []
         fr = r["frames"]
