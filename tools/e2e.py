@@ -48,6 +48,7 @@ def run_over_can(
     on_cycle=None,
     sniff: bool = False,
     keep_plant: dict | None = None,
+    rearm: bool = False,
 ) -> dict:
     """One episode over the virtual CAN bus; see the module docstring.
 
@@ -59,7 +60,8 @@ def run_over_can(
     ``sniff`` records every frame on the controller's channel with an
     independent listener (to check the controller's CAN log against);
     ``keep_plant`` (a dict) receives the still open SimPlant under "plant"
-    (the caller releases it).
+    (the caller releases it); ``rearm`` plays the operator after a safety
+    stop: once the fault window is over it resets the faults and re-arms, once.
     """
     plant = SimPlant(terrain, difficulty, seed, env_config)
     if keep_plant is not None:
@@ -101,7 +103,19 @@ def run_over_can(
             st = plant.status()
             sched = RateScheduler(cfg.timing.period, cfg.timing.spin) if realtime else None
             flipper_min, flipper_max = np.full(4, np.inf), np.full(4, -np.inf)
-            while not st["done"] and cycles < limit and not ctl.supervisor.stopped:
+            rearmed = 0
+            while not st["done"] and cycles < limit:
+                if ctl.supervisor.stopped:
+                    cleared = relay is None or (relay.spec.stop is not None and not relay.active() and time.monotonic() - relay._t0 > relay.spec.stop)
+                    if not (rearm and rearmed == 0 and cleared):
+                        if rearm and rearmed == 0:  # wait for the fault to clear, holding the stop
+                            ctl.step()
+                            cycles += 1
+                            continue
+                        break
+                    ctl.reset_faults()
+                    ctl.arm()
+                    rearmed += 1
                 if sched is not None:
                     sched.wait()
                 ctl.step()
@@ -139,6 +153,7 @@ def run_over_can(
         "tipped": bool(st["tipped"]),
         "stuck": bool(st["stuck"]),
         "safety_stopped": stopped,
+        "rearmed": rearmed,
         "flipper_min": flipper_min.tolist(),
         "flipper_max": flipper_max.tolist(),
         "wall_seconds": time.perf_counter() - t_wall,

@@ -34,12 +34,13 @@ from ..robot import DEFAULT_ROBOT
 from .e2e import run_over_can
 
 ONSET = 2.0  # s after the drives are enabled
+SECTION = "## Fault injection (issue 5)"
 
 
 @dataclass
 class Scenario:
     name: str
-    expect: str  # "stop", "drive", or "safe" (either, but a stop must name the node)
+    expect: str  # "stop", "drive", "recover" (stop, re-arm after the fault, goal), or "safe" (either, a stop names the node)
     faults: FaultSpec | None = None
     policy_wrapper: object = None
     names: tuple[str, ...] = ()  # words one safety message must contain (any of them)
@@ -54,9 +55,9 @@ def scenarios() -> list[Scenario]:
         Scenario("no fault", "drive", f()),
         Scenario("drop 1% of frames", "drive", f(drop=0.01, direction="both"), note="single losses are absorbed by the TPDO and heartbeat timeouts"),
         Scenario("drop 10% of frames", "stop", f(drop=0.1, direction="both"), names=("heartbeat", "stale"), within=None,
-                 note="two heartbeats or five TPDOs in a row are lost within seconds: stop, naming the node"),
+                 note="two heartbeats or four TPDOs in a row are lost within seconds: stop, naming the node"),
         Scenario("drop 50% of frames", "stop", f(drop=0.5, direction="both"), names=("heartbeat", "stale")),
-        Scenario("delay 20 ms", "drive", f(delay=0.02), note="inside the 50 ms TPDO timeout"),
+        Scenario("delay 20 ms", "drive", f(delay=0.02), note="inside the 40 ms TPDO timeout"),
         Scenario("delay 50 ms", "stop", f(delay=0.05), names=("stale",)),
         Scenario("duplicate 10%", "drive", f(duplicate=0.1, direction="both")),
         Scenario("reorder 10%", "drive", f(reorder=0.1, direction="both")),
@@ -68,6 +69,8 @@ def scenarios() -> list[Scenario]:
         Scenario("error frames 5%", "drive", f(error_frames=0.05), counted="error_frames", note="error frames are counted"),
         Scenario("silence front_left drive", "stop", f(silence_node=1), names=("front_left",)),
         Scenario("freeze the IMU", "stop", f(freeze_node=10), names=("imu", "frozen")),
+        Scenario("drop 50% for 1 s, then clear and re-arm", "recover", FaultSpec(start=ONSET, stop=ONSET + 1.0, drop=0.5, direction="both"),
+                 names=("heartbeat", "stale"), note="the stop is latched; once the fault has cleared the operator resets the faults, re-arms, and the robot drives on to the goal"),
         Scenario("slow policy (+60 ms per call)", "drive", None, policy_wrapper=lambda pol: SlowPolicy(pol, 0.06), counted="overruns",
                  note="cycles overrun while the policy runs; set-points keep flowing from the trajectory"),
         Scenario("policy returns NaN", "drive", None, policy_wrapper=lambda pol: NaNPolicy(pol, after=40), counted="invalid_actions",
@@ -92,7 +95,8 @@ def log_check(path: Path, sniffed: list[can.Message]) -> tuple[bool, int, int]:
 def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", seed: int = 0, max_seconds: float = 25.0, log_dir: Path | None = None) -> dict:
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="faults_"))
     log = log_dir / (sc.name.replace(" ", "_").replace("%", "pct").replace("(", "").replace(")", "").replace("+", "") + ".blf")
-    rec = run_over_can(policy, terrain, 0.0, seed, max_seconds=max_seconds, can_log=log, faults=sc.faults, policy_wrapper=sc.policy_wrapper, realtime=True, sniff=True)
+    rec = run_over_can(policy, terrain, 0.0, seed, max_seconds=max_seconds, can_log=log, faults=sc.faults, policy_wrapper=sc.policy_wrapper,
+                       realtime=True, sniff=True, rearm=sc.expect == "recover")
     events = rec["report"]["safety"]["events"]
     armed = [e for e in events if e["to"] == "armed"]
     stops = [e for e in events if e["to"] in ("quick_stop", "fault", "estop")]
@@ -110,6 +114,11 @@ def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", 
             checks["message names the fault"] = any(n in message for n in sc.names)
         if sc.within is not None:
             checks[f"stop within {sc.within:.1f} s"] = reaction is not None and 0.0 <= reaction <= sc.within
+    elif sc.expect == "recover":
+        checks["safe stop"] = bool(stops)
+        checks["message names the fault"] = any(n in message for n in sc.names)
+        checks["re-armed after the fault cleared"] = rec["rearmed"] == 1
+        checks["reached the goal"] = bool(rec["success"])
     elif sc.expect == "drive":
         checks["no safety stop"] = not stops
         checks["reached the goal"] = bool(rec["success"])
@@ -147,7 +156,8 @@ def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", 
 def markdown(results: list[dict]) -> str:
     lines = ["| fault | expected reaction | observed | reaction time | checks |", "|---|---|---|---|---|"]
     for r in results:
-        exp = {"stop": "safe stop", "drive": "keeps driving to the goal", "safe": "counted; drives on or stops safely"}[r["expect"]]
+        exp = {"stop": "safe stop", "drive": "keeps driving to the goal", "safe": "counted; drives on or stops safely",
+               "recover": "safe stop; re-armed after the fault clears; goal"}[r["expect"]]
         obs = f"stop: {r['message']}" if r["message"] else ("reached the goal" if r["success"] else "did not reach the goal")
         extra = []
         fr = r["frames"]
@@ -169,12 +179,31 @@ def markdown(results: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def section(results: list[dict], argv: str, machine: str, policy: str) -> str:
+    passed = sum(r["passed"] for r in results)
+    return "\n".join([
+        SECTION, "",
+        f"Command: `python -m flipperctl.tools.fault_matrix {argv}`", "",
+        f"Machine: {machine}. Policy `{policy}` on a flat course through the hardware layer, virtual robot and "
+        f"controller in real time; the fault starts {ONSET:.0f} s after the drives are enabled (FaultRelay between the "
+        "controller's and the devices' channels, or a policy wrapper). Every scenario also checks that no flipper "
+        "left its soft limits and that the CAN log holds every frame an independent listener saw on the controller's channel.", "",
+        f"{passed} of {len(results)} scenarios behaved as expected.", "",
+        markdown(results),
+        "Notes: " + " ".join(f"*{r['scenario']}*: {r['note']}." for r in results if r["note"]), "",
+    ])
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="out/faults", help="folder for results.json, faults.md and the CAN logs")
     ap.add_argument("--policy", default="baseline", help="'baseline' or an exported policy / shipped name")
     ap.add_argument("--only", default=None, help="run only scenarios whose name contains this")
+    ap.add_argument("--markdown", default=None, metavar="FILE", help="also write the table into this file's fault section (e.g. BENCHMARKS.md)")
     args = ap.parse_args(argv)
+    from .benchmarks_md import machine_line
+
+    machine = machine_line()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = []
@@ -187,6 +216,10 @@ def main(argv: list[str] | None = None) -> int:
     (out / "results.json").write_text(json.dumps(results, indent=1, default=str))
     (out / "faults.md").write_text(markdown(results))
     print(markdown(results))
+    if args.markdown:
+        from .benchmarks_md import update_section
+
+        update_section(Path(args.markdown), SECTION, section(results, " ".join(argv if argv is not None else sys.argv[1:]), machine, args.policy))
     return 0 if all(r["passed"] for r in results) else 1
 
 
