@@ -1,6 +1,6 @@
 """Ablations (issue 3, section 6), a script: same budget per run, 3 seeds each.
 
-1. reward: sparse vs dense vs shaped (domain randomisation on), evaluated on `nominal`;
+1. reward: sparse vs dense vs shaped (domain randomisation on), evaluated on `nominal_mixed`;
 2. randomisation: on vs off (dense reward), evaluated on `shifted`.
 
 The dense + randomisation-on runs serve both ablations.  Runs go two at a time
@@ -25,11 +25,11 @@ import numpy as np
 REWARDS = ("sparse", "dense", "shaped")
 
 
-def _train(name: str, reward: str, seed: int, randomize: bool, timesteps: int, root: Path, algo: str) -> Path:
+def _train(name: str, reward: str, seed: int, randomize: bool, timesteps: int, root: Path, algo: str, config: str) -> Path:
     out = root / name
     if (out / "final_model.zip").exists():
         return out
-    cmd = [sys.executable, "-m", "flipperctl.tools.cli", "train", "--algo", algo, "--reward", reward, "--seed", str(seed),
+    cmd = [sys.executable, "-m", "flipperctl.tools.cli", "train", "--algo", algo, "--config", config, "--reward", reward, "--seed", str(seed),
            "--timesteps", str(timesteps), "--out", str(out), "--n-envs", "1", "--no-progress", "--resume", "--max-minutes", "600"]
     if not randomize:
         cmd.append("--no-randomization")
@@ -51,6 +51,7 @@ def _evaluate(run: Path, suite: str, episodes: int) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--algo", default="td3", choices=["td3", "a2c"])
+    ap.add_argument("--config", default="td3_residual", help="training config (default: td3_residual, the shipped TD3's)")
     ap.add_argument("--timesteps", type=int, default=60_000, help="budget per run (default: 60000)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--episodes", type=int, default=20, help="evaluation episodes per run (default: 20)")
@@ -66,11 +67,11 @@ def main(argv: list[str] | None = None) -> int:
         jobs.append((f"{args.algo}_dense_nodr_s{seed}", "dense", seed, False))
     t0 = time.time()
     with ThreadPoolExecutor(max_workers=2) as pool:
-        runs = dict(zip([j[0] for j in jobs], pool.map(lambda j: _train(*j, args.timesteps, root, args.algo), jobs)))
+        runs = dict(zip([j[0] for j in jobs], pool.map(lambda j: _train(*j, args.timesteps, root, args.algo, args.config), jobs)))
     print(f"trained {len(runs)} runs in {time.time() - t0:.0f} s")
-    results = {"algo": args.algo, "timesteps": args.timesteps, "seeds": args.seeds, "episodes": args.episodes, "reward": {}, "randomization": {}}
+    results = {"algo": args.algo, "config": args.config, "timesteps": args.timesteps, "seeds": args.seeds, "episodes": args.episodes, "reward": {}, "randomization": {}}
     with ThreadPoolExecutor(max_workers=2) as pool:
-        nominal = dict(zip(runs, pool.map(lambda n: _evaluate(runs[n], "nominal", args.episodes) if "_dr_" in n else None, runs)))
+        nominal = dict(zip(runs, pool.map(lambda n: _evaluate(runs[n], "nominal_mixed", args.episodes) if "_dr_" in n else None, runs)))
         shifted = dict(zip(runs, pool.map(lambda n: _evaluate(runs[n], "shifted", args.episodes) if "dense" in n else None, runs)))
     for reward in REWARDS:
         results["reward"][reward] = [nominal[f"{args.algo}_{reward}_dr_s{s}"]["success_rate"] for s in args.seeds]
@@ -86,8 +87,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def table(results: dict) -> str:
-    lines = [f"{results['algo'].upper()}, {results['timesteps']} steps per run, seeds {results['seeds']}, {results['episodes']} evaluation episodes per run.", ""]
-    lines += ["| reward (randomisation on), `nominal` | success per seed | mean |", "|---|---|---|"]
+    lines = [f"{results['algo'].upper()} (config `{results.get('config')}`), {results['timesteps']} steps per run, seeds {results['seeds']}, "
+             f"{results['episodes']} evaluation episodes per run (`--episodes` per suite entry).", ""]
+    lines += ["| reward (randomisation on), `nominal_mixed` | success per seed | mean |", "|---|---|---|"]
     for k, v in results["reward"].items():
         lines.append(f"| {k} | {', '.join(f'{100 * x:.0f}%' for x in v)} | {100 * np.mean(v):.0f}% |")
     lines += ["", "| randomisation (dense reward), `shifted` | success per seed | mean |", "|---|---|---|"]
@@ -102,7 +104,7 @@ def plot(results: dict, folder: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    for key, title, fname in (("reward", "reward preset, evaluated on nominal", "ablation_reward.png"), ("randomization", "domain randomisation, evaluated on shifted", "ablation_randomization.png")):
+    for key, title, fname in (("reward", "reward preset, evaluated on nominal_mixed", "ablation_reward.png"), ("randomization", "domain randomisation, evaluated on shifted", "ablation_randomization.png")):
         data = results[key]
         fig, ax = plt.subplots(figsize=(5, 3.5))
         names = list(data)
