@@ -46,6 +46,38 @@ def _env_rate(env: FlipperEnv, seconds: float, seed: int) -> tuple[float, int]:
     return n / (time.perf_counter() - t0), episodes
 
 
+def _profile(env: FlipperEnv, steps: int, seed: int) -> dict[str, float]:
+    """Share of env-step time spent in each part (cProfile, so slower than the timed runs)."""
+    import cProfile
+    import pstats
+
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    prof = cProfile.Profile()
+    prof.enable()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(rng.uniform(-0.5, 0.5, 5).astype(np.float32))
+        if term or trunc:
+            env.reset()
+    prof.disable()
+    st = pstats.Stats(prof).stats
+    total = sum(v[2] for k, v in st.items())  # tottime of everything
+    def cum(name: str, file_part: str = "") -> float:
+        # The outermost match only: nested functions of the same name are inside it.
+        return max([v[3] for k, v in st.items() if k[2] == name and file_part in k[0]] or [0.0])
+
+    parts = {
+        "pybullet stepSimulation": cum("<built-in method pybullet.stepSimulation>"),
+        "heightmap ray casts": cum("heightmap", "sensors"),
+        "belt traction (sim/tracks.py)": cum("apply", "tracks"),
+        "state estimators (filterpy)": cum("update", "estimation"),
+        "observation builder (incl. inpainting)": cum("build", "observation"),
+        "ruckig set-points": cum("step", "trajectory"),
+    }
+    parts["everything else"] = total - sum(parts.values())
+    return {k: round(v / total, 3) for k, v in parts.items()}
+
+
 def run(seconds: float = 10.0, terrain: str = "mixed", seed: int = 0, repeats: int = 3) -> dict:
     """Median of ``repeats`` alternating measurements of both rates."""
     load = round(os.getloadavg()[0], 2)
@@ -59,6 +91,7 @@ def run(seconds: float = 10.0, terrain: str = "mixed", seed: int = 0, repeats: i
             r, e = _env_rate(env, seconds, seed + k)
             envs.append(r)
             eps += e
+        shares = _profile(env, 300, seed)
         raw = float(np.median(raws))
         rate = float(np.median(envs))
         sub = env.config.physics.substeps
@@ -74,6 +107,7 @@ def run(seconds: float = 10.0, terrain: str = "mixed", seed: int = 0, repeats: i
             "seconds_per_measurement": seconds,
             "repeats": repeats,
             "episodes_reset_during_run": eps,
+            "time_shares": shares,
             "machine": f"{os.cpu_count()} cores, {platform.machine()}, Python {platform.python_version()}",
             "load_at_start": load,
         }
@@ -102,5 +136,15 @@ def markdown(res: dict, command: str) -> str:
         "",
         f"Median of {res['repeats']} alternating measurements ({res['seconds_per_measurement']} s env, half that raw), terrain `{res['terrain']}`, "
         f"{res['episodes_reset_during_run']} episode resets included.",
+        "",
+        "Where an env step's time goes (cProfile over 300 steps, same run):",
+        "",
+        "| part | share |",
+        "|---|---|",
+        *[f"| {k} | {100 * v:.0f}% |" for k, v in res["time_shares"].items()],
+        "",
+        f"The physics engine gets {100 * res['time_shares']['pybullet stepSimulation']:.0f}% of the time under the profiler. "
+        "Meeting the ratio target would leave the Python side (belt traction once per physics step, 200 heightmap rays "
+        "at 10 Hz, three filters, the observation) under 43% of the engine's own time.",
         "",
     ])
