@@ -63,14 +63,45 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--first-seed", type=int, default=20000, help="first seed (default: nominal's held-out seeds)")
     ap.add_argument("--suites", nargs="+", default=["nominal", "shifted"])
     ap.add_argument("--out", default="out/agreement.json")
+    ap.add_argument("--markdown", default=None, metavar="FILE", help="also write the section into this file (e.g. BENCHMARKS.md)")
     args = ap.parse_args(argv)
+    from .benchmarks_md import machine_line, update_section
+
+    machine = machine_line()
     results = [compare(args.policy, s, args.seeds, args.first_seed) for s in args.suites]
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(results, indent=1))
     for r in results:
         print(f"{r['suite']}: sim {100 * r['sim_success_rate']:.0f}%  over CAN {100 * r['can_success_rate']:.0f}%  "
               f"(difference {r['difference_points']:+.0f} points, {len(r['disagreements'])} seeds disagree)")
+    if args.markdown:
+        update_section(Path(args.markdown), SECTION, section(results, machine, " ".join(argv if argv is not None else sys.argv[1:])))
     return 0
+
+
+SECTION = "## Simulator vs over CAN, and the sim-to-real gap (issue 5)"
+
+
+def section(results: list[dict], machine: str, argv: str) -> str:
+    lines = [SECTION, "", f"Command: `python -m flipperctl.tools.agreement {argv}`", "", f"Machine: {machine}.", "",
+             "Each seed's course, randomisation and start pose driven twice: by `flipper eval`'s episode runner in the "
+             "simulator, and through the hardware layer over the virtual CAN bus on the simulator-backed robot (lockstep).", "",
+             "| plant | policy | seeds | simulator only | over CAN | difference | seeds that disagree |", "|---|---|---|---|---|---|---|"]
+    for r in results:
+        lines.append(f"| {r['suite']} | {r['policy']} | {r['seeds']} | {100 * r['sim_success_rate']:.0f}% | {100 * r['can_success_rate']:.0f}% | "
+                     f"{r['difference_points']:+.0f} points | {len(r['disagreements'])} |")
+    nominal = next((r for r in results if r["suite"].startswith("nominal")), None)
+    shifted = next((r for r in results if r["suite"] == "shifted"), None)
+    if nominal and shifted:
+        lines += ["", f"Sim-to-real gap (nominal plant vs the shifted stand-in for the real robot, both over CAN): "
+                  f"{100 * nominal['can_success_rate']:.0f}% -> {100 * shifted['can_success_rate']:.0f}% "
+                  f"({100 * (shifted['can_success_rate'] - nominal['can_success_rate']):+.0f} points)."]
+    for r in results:
+        for d in r["disagreements"]:
+            lines.append(f"- {r['suite']} seed {d['seed']} ({d['terrain']}, difficulty {d['difficulty']:.2f}): simulator "
+                         f"{'reached the goal' if d['sim_success'] else 'failed'}, over CAN {'reached the goal' if d['can_success'] else 'failed'}"
+                         + (" (safety stop)" if d["can_safety_stopped"] else ""))
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

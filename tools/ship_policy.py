@@ -1,0 +1,113 @@
+"""Ship a trained policy: export it into policies/shipped/NAME with everything that
+reproduces and judges it (a script).
+
+    python -m flipperctl.tools.ship_policy --run runs/td3res_mixed_s0 --name td3_mixed [--checkpoint best|final|STEPS]
+
+Writes policy.safetensors + policy.json (the export), config.toml (the training
+config), training.json (run.json: command, seed, versions, machine, wall time),
+evaluations.json and learning_curve.png (held-out evaluations during training),
+and README.md.  `--checkpoint best` picks the checkpoint with the highest
+held-out success during training (ties: the later one); those held-out seeds
+(10000+) are never used by the evaluation suites (20000+).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from ..policies.export import export_model
+from ..policies.plots import plot_learning_curve
+from ..policies.runtime import SHIPPED_DIR
+from ..policies.training import CONFIG_DIR
+
+
+def choose(run: Path, which: str) -> tuple[Path, Path | None, int | None]:
+    ck = run / "checkpoints"
+    if which == "final":
+        return run / "final_model.zip", run / "final_vecnormalize.pkl", None
+    if which == "best":
+        evals = json.loads((run / "evaluations.json").read_text())
+        steps = {int(p.stem.split("_")[1]) for p in ck.glob("model_*_steps.zip")}
+        scored = [(e["success_rate"], e["mean_progress"], e["timesteps"]) for e in evals if e["timesteps"] in steps]
+        if not scored:
+            raise SystemExit(f"no checkpoint of {run} has an evaluation")
+        step = max(scored)[2]
+    else:
+        step = int(which)
+    return ck / f"model_{step}_steps.zip", ck / f"vecnormalize_{step}_steps.pkl", step
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--run", required=True)
+    ap.add_argument("--name", required=True, help="folder name under policies/shipped/")
+    ap.add_argument("--checkpoint", default="best", help="best, final, or a step count (default: best)")
+    ap.add_argument("--evals", default=None, help="folder of report_policies results (NAME_SUITE.json) to ship with it")
+    ap.add_argument("--eval-name", default=None, help="the policy's name in those results (default: --name)")
+    args = ap.parse_args(argv)
+    run = Path(args.run)
+    model, vn, step = choose(run, args.checkpoint)
+    out = SHIPPED_DIR / args.name
+    out.mkdir(parents=True, exist_ok=True)
+    meta = json.loads((run / "run.json").read_text())
+    meta["shipped_checkpoint"] = step if step is not None else "final"
+    (out / "training.json").write_text(json.dumps(meta, indent=1, default=str))
+    export_model(model, out, vn if vn and vn.exists() else None, out / "training.json")
+    cmd = meta.get("command") or []
+    config = cmd[cmd.index("--config") + 1] if "--config" in cmd else meta["algo"]
+    src = Path(config) if Path(config).exists() else CONFIG_DIR / f"{config}.toml"
+    shutil.copy(src, out / "config.toml")
+    shutil.copy(run / "evaluations.json", out / "evaluations.json")
+    plot_learning_curve(run / "evaluations.json", out / "learning_curve.png",
+                        title=f"{meta['algo'].upper()} {meta['env']} ({meta['reward']}, seed {meta['seed']}), shipped at {meta['shipped_checkpoint']}")
+    evals = {}
+    if args.evals:
+        for f in sorted(Path(args.evals).glob(f"{args.eval_name or args.name}_*.json")):
+            suite = f.stem[len((args.eval_name or args.name)) + 1:]
+            data = json.loads(f.read_text())
+            shutil.copy(f, out / f"eval_{suite}.json")
+            evals[suite] = data["summary"]
+    (out / "README.md").write_text(readme(args.name, meta, step, evals))
+    print(f"shipped {model} as {out}")
+    return 0
+
+
+def readme(name: str, meta: dict, step: int | None, evals: dict) -> str:
+    cmd = " ".join(meta.get("command") or [])
+    lines = [
+        f"# Shipped policy `{name}`",
+        "",
+        f"{meta['algo'].upper()} on `{meta['env']}`, reward `{meta['reward']}`, seed {meta['seed']}, "
+        f"trained for {meta.get('timesteps')} steps in {meta.get('wall_seconds', 0) / 60:.0f} min of wall time "
+        f"on {meta.get('machine')}.",
+        "",
+        f"Shipped checkpoint: {step if step is not None else 'the final model'} "
+        "(the one with the highest held-out success during training, seeds 10000+; the evaluation suites use 20000+).",
+        "",
+        "Reproduce (same machine and versions; see training.json for them):",
+        "",
+        "```bash",
+        cmd,
+        f"python -m flipperctl.tools.ship_policy --run {meta.get('run_dir')} --name {name}",
+        "```",
+        "",
+        "Files: policy.safetensors + policy.json (the export the robot loads), config.toml (hyperparameters), "
+        "training.json (command, config, versions, machine), evaluations.json and learning_curve.png (held-out "
+        "evaluations during training), eval_SUITE.json (per-episode records and summary).",
+        "",
+    ]
+    if evals:
+        lines += ["| suite | episodes | success | mixed-course success | tip-overs |", "|---|---|---|---|---|"]
+        for suite, s in evals.items():
+            m = s["by_entry"].get("mixed", s)
+            lines.append(f"| {suite} | {s['episodes']} | {100 * s['success_rate']:.0f}% | {100 * m['success_rate']:.0f}% | {s['tip_overs']} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
