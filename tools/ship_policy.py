@@ -88,7 +88,9 @@ def readme(name: str, meta: dict, step: int | None, evals: dict) -> str:
         f"Shipped checkpoint: {step if step is not None else 'the final model'} "
         "(the one with the highest held-out success during training, seeds 10000+; the evaluation suites use 20000+).",
         "",
-        "Reproduce (same machine and versions; see training.json for them):",
+        "Reproduce (same machine and versions; see training.json for them). The run stops at the config's wall-time "
+        "limit (max_minutes), so how far it gets depends on the machine's load; the shipped checkpoint is at a fixed "
+        "step count, which a seeded run reaches with the same weights:",
         "",
         "```bash",
         cmd,

@@ -1,0 +1,86 @@
+"""The policy path over CAN frames only, on the simulator-backed virtual robot (issue 5).
+
+A fast subset: end to end on a few seeds, the main faults.  The full matrix is
+tools/fault_matrix.py and the 20-seed agreement tools/agreement.py (results in
+BENCHMARKS.md).
+"""
+
+import numpy as np
+import pytest
+
+from flipperctl.hardware.virtual.faults import FaultSpec, NaNPolicy
+from flipperctl.policies.evaluation import make_eval_env, resolve_policy, run_episode
+from flipperctl.robot import DEFAULT_ROBOT
+from flipperctl.tools.e2e import run_over_can
+from flipperctl.tools.fault_matrix import ONSET, Scenario, log_check, run_scenario
+
+POLICY = "shipped"
+
+
+@pytest.mark.parametrize("terrain, difficulty, seed", [("stairs_up", 0.4, 0), ("mixed", 0.5, 3)])
+def test_over_can_matches_the_simulator_episode(terrain, difficulty, seed):
+    env = make_eval_env(terrain, (difficulty, difficulty))
+    try:
+        sim = run_episode(env, resolve_policy(POLICY, env), seed)
+    finally:
+        env.close()
+    can_rec = run_over_can(POLICY, terrain, difficulty, seed)
+    assert can_rec["success"] == sim["success"]
+    assert not can_rec["safety_stopped"]
+    if sim["success"]:
+        assert can_rec["time_to_goal"] == pytest.approx(sim["time_to_goal"], rel=0.1)
+    assert abs(can_rec["max_abs_pitch"] - sim["max_abs_pitch"]) < np.radians(5)
+
+
+def _scenario(name, expect, faults=None, **kw):
+    return run_scenario(Scenario(name, expect, faults, **kw), POLICY, max_seconds=ONSET + 2.0)
+
+
+def test_silenced_drive_stops_every_drive_within_three_heartbeat_periods():
+    r = _scenario("silence", "stop", FaultSpec(start=ONSET, silence_node=1), names=("front_left",))
+    assert r["checks"]["safe stop"] and r["checks"]["message names the fault"], r
+    assert r["reaction_s"] <= 0.3, r["reaction_s"]
+    assert r["checks"]["flippers within soft limits"] and r["checks"]["CAN log complete"], r["checks"]
+
+
+def test_half_the_frames_lost_is_a_safe_stop():
+    r = _scenario("drop50", "stop", FaultSpec(start=ONSET, drop=0.5, direction="both"), names=("heartbeat", "stale"))
+    assert r["passed"], r
+
+
+def test_frozen_imu_is_detected_and_stops_the_robot():
+    r = _scenario("freeze", "stop", FaultSpec(start=ONSET, freeze_node=10), names=("frozen",))
+    assert r["checks"]["safe stop"] and "frozen" in r["message"], r
+
+
+def test_malformed_frames_are_counted_dropped_and_survived():
+    rec = run_over_can(POLICY, "flat", 0.0, 0, max_seconds=4.0, faults=FaultSpec(wrong_length=0.02), realtime=True)
+    assert rec["frames_final"]["malformed"] > 0
+    stops = [e for e in rec["report"]["safety"]["events"] if e["to"] in ("quick_stop", "fault")]
+    if stops:  # dropped frames can add up to a lost heartbeat (two in a row): a stop that names it
+        assert any(w in stops[0]["reason"] for w in ("heartbeat", "stale")), stops
+    else:  # otherwise the loop ran the whole time
+        assert rec["report"]["timing"]["cycles"] >= 350
+
+
+def test_nan_actions_are_held_and_the_robot_stays_within_its_soft_limits():
+    rec = run_over_can(POLICY, "flat", 0.0, 0, max_seconds=6.0, policy_wrapper=lambda p: NaNPolicy(p, after=20))
+    assert rec["report"]["safety"]["invalid_actions"] > 50
+    assert not rec["safety_stopped"]
+    f = DEFAULT_ROBOT.flipper
+    assert min(rec["flipper_min"]) >= f.soft_lower_limit and max(rec["flipper_max"]) <= f.soft_upper_limit
+
+
+def test_log_check_notices_a_missing_frame(tmp_path):
+    import time
+
+    import can
+
+    t0 = time.time()  # BLF stores a wall-clock start time: use realistic time stamps
+    msgs = [can.Message(arbitration_id=0x181, data=[k], timestamp=t0 + 0.01 * k) for k in range(5)]
+    path = tmp_path / "x.blf"  # BLF keeps absolute time stamps (ASC stores them relative)
+    with can.Logger(str(path)) as w:
+        for m in msgs[:2] + msgs[3:]:
+            w(m)
+    ok, logged, seen = log_check(path, msgs)
+    assert not ok and logged == 4 and seen == 5
