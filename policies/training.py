@@ -184,6 +184,7 @@ def train(
         "algo": config.algo,
         "env": env_id,
         "reward": reward_name,
+        "reward_weights": reward_cfg.resolved(),
         "gamma": gamma,
         "seed": seed,
         "timesteps": timesteps,
