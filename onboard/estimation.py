@@ -35,32 +35,36 @@ class EstimatorConfig:
     track_accel_std: float = 1.0  # m/s^2
 
 
-class FlipperEstimator:
-    """Position and velocity of all four flippers from encoder angles: one
-    constant-velocity Kalman filter with state [q0..q3, dq0..dq3]."""
+class ConstantVelocityFilter:
+    """Position and velocity of ``n`` independent channels from position
+    measurements: one constant-velocity Kalman filter with state
+    [p_0..p_n-1, v_0..v_n-1] (all flippers in one filter, both tracks in another)."""
 
-    def __init__(self, dt: float, config: EstimatorConfig) -> None:
-        kf = KalmanFilter(dim_x=8, dim_z=4)
-        kf.F = np.eye(8)
-        kf.F[:4, 4:] = np.eye(4) * dt
-        kf.H = np.hstack([np.eye(4), np.zeros((4, 4))])
-        kf.R = np.eye(4) * config.flipper_encoder_std**2
-        q = Q_discrete_white_noise(dim=2, dt=dt, var=config.flipper_accel_std**2)
-        # Reorder the per-flipper [q, dq] blocks into [q0..q3, dq0..dq3].
-        order = [0, 2, 4, 6, 1, 3, 5, 7]
-        kf.Q = block_diag(q, q, q, q)[np.ix_(order, order)]
+    def __init__(self, n: int, dt: float, measurement_std: float, accel_std: float) -> None:
+        kf = KalmanFilter(dim_x=2 * n, dim_z=n)
+        kf.F = np.eye(2 * n)
+        kf.F[:n, n:] = np.eye(n) * dt
+        kf.H = np.hstack([np.eye(n), np.zeros((n, n))])
+        kf.R = np.eye(n) * measurement_std**2
+        q = Q_discrete_white_noise(dim=2, dt=dt, var=accel_std**2)
+        # Reorder the per-channel [p, v] blocks into [p_0..p_n-1, v_0..v_n-1].
+        order = [2 * i for i in range(n)] + [2 * i + 1 for i in range(n)]
+        kf.Q = block_diag(*([q] * n))[np.ix_(order, order)]
+        self.n = n
         self.kf = kf
-        self.reset(np.zeros(4))
+        self._p0 = measurement_std**2
+        self.reset(np.zeros(n))
 
     def reset(self, position: np.ndarray) -> None:
-        self.kf.x = np.concatenate([np.asarray(position, dtype=float), np.zeros(4)]).reshape(8, 1)
-        self.kf.P = np.diag([1e-4] * 4 + [1e-2] * 4)
+        n = self.n
+        self.kf.x = np.concatenate([np.asarray(position, dtype=float), np.zeros(n)]).reshape(2 * n, 1)
+        self.kf.P = np.diag([self._p0] * n + [1e-2] * n)
 
     def update(self, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         self.kf.predict()
-        self.kf.update(np.asarray(position, dtype=float).reshape(4, 1))
+        self.kf.update(np.asarray(position, dtype=float).reshape(self.n, 1))
         x = self.kf.x.ravel()
-        return x[:4].copy(), x[4:].copy()
+        return x[: self.n].copy(), x[self.n :].copy()
 
 
 def _gravity_in_body(roll: float, pitch: float) -> np.ndarray:
@@ -125,33 +129,6 @@ class AttitudeEstimator:
         return float(x[0]), float(x[1]), rate
 
 
-class OdometryEstimator:
-    """Belt travel and speed of both tracks from their encoders: one Kalman filter
-    with state [s_left, s_right, v_left, v_right]."""
-
-    def __init__(self, dt: float, config: EstimatorConfig) -> None:
-        kf = KalmanFilter(dim_x=4, dim_z=2)
-        kf.F = np.eye(4)
-        kf.F[:2, 2:] = np.eye(2) * dt
-        kf.H = np.hstack([np.eye(2), np.zeros((2, 2))])
-        kf.R = np.eye(2) * config.track_position_std**2
-        q = Q_discrete_white_noise(dim=2, dt=dt, var=config.track_accel_std**2)
-        order = [0, 2, 1, 3]
-        kf.Q = block_diag(q, q)[np.ix_(order, order)]
-        self.kf = kf
-        self.reset(np.zeros(2))
-
-    def reset(self, position: np.ndarray) -> None:
-        self.kf.x = np.concatenate([np.asarray(position, dtype=float), np.zeros(2)]).reshape(4, 1)
-        self.kf.P = np.diag([1e-6, 1e-6, 1e-2, 1e-2])
-
-    def update(self, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        self.kf.predict()
-        self.kf.update(np.asarray(position, dtype=float).reshape(2, 1))
-        x = self.kf.x.ravel()
-        return x[:2].copy(), x[2:].copy()
-
-
 class StateEstimator:
     """All estimators together: SensorReading in, EstimatedState out."""
 
@@ -159,9 +136,10 @@ class StateEstimator:
         self.dt = dt
         self.robot = robot
         self.config = config or EstimatorConfig()
-        self.flippers = FlipperEstimator(dt, self.config)
-        self.attitude = AttitudeEstimator(dt, self.config)
-        self.odometry = OdometryEstimator(dt, self.config)
+        c = self.config
+        self.flippers = ConstantVelocityFilter(4, dt, c.flipper_encoder_std, c.flipper_accel_std)  # from the encoders
+        self.attitude = AttitudeEstimator(dt, c)
+        self.odometry = ConstantVelocityFilter(2, dt, c.track_position_std, c.track_accel_std)  # belt travel, left and right
         self._start_distance = 0.0
 
     def reset(self, reading: SensorReading) -> EstimatedState:

@@ -99,16 +99,8 @@ class TerrainConfig:
     family: str = "mixed"
     difficulty: tuple[float, float] = (0.0, 1.0)  # sampled uniformly per episode
     mixed_segments: int = 2  # sub-terrains in a mixed course
-    mixed_families: tuple[str, ...] = (
-        "step_up",
-        "step_down",
-        "stairs_up",
-        "stairs_down",
-        "pallet",
-        "ramp",
-        "trench",
-        "rough",
-    )
+    # Every family with an obstacle (all but flat and mixed itself).
+    mixed_families: tuple[str, ...] = tuple(f for f in TERRAIN_FAMILIES if f not in ("flat", "mixed"))
     width: float = 3.0  # m across the course
 
     def validate(self) -> None:
