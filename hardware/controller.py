@@ -544,13 +544,16 @@ class FlipperController:
                 tracks = sup.limit_tracks(*self._track_request, t.period)
             else:
                 # Enabling: until a drive reports OPERATION ENABLED its set-point follows its
-                # measured position, so the first CSP target it acts on is where the flipper
-                # is (a sagging flipper would otherwise make the target jump at enable).
-                pos = self.trajectory.position.copy()
+                # measured position (a sagging flipper would otherwise meet a stale target at
+                # enable), through the jerk-limited generator: a noisy encoder never makes
+                # the CSP target jump faster than the flipper may move.
+                target = self.trajectory.target.copy()
                 for i, name in enumerate(FLIPPER_NAMES):
                     if name not in self._enabled:
-                        pos[i] = r.flipper_position[i]
-                self.trajectory.reset(pos)
+                        target[i] = r.flipper_position[i]
+                self.trajectory.set_target(target)
+                pos, _ = self.trajectory.step()
+                pos = np.asarray(pos)
                 tracks = sup.limit_tracks(0.0, 0.0, t.period)
             setpoint, torque_limit = sup.limit_flippers(pos, self.torque_limit)
             cws = {}

@@ -58,7 +58,10 @@ class SimPlant(Plant):
         self.episode_start = 0.0
         self._time_debt = 0.0
         self._queue.clear()
-        self._latency_steps = int(round(self.env.sample.latency / self.physics_dt))
+        # The deploy loop already delays new targets by one cycle (the policy runs after
+        # the RPDOs are written); the plant adds only the rest of the sampled latency, so
+        # both paths see the same total.
+        self._latency_steps = max(0, int(round(self.env.sample.latency / self.physics_dt)) - 1)
         self.command = PlantCommand(flipper_position=st.flipper_position.copy())
         self.trace: list[dict] = []
         self._tipped = False

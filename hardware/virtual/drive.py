@@ -34,6 +34,8 @@ from .node import ABORT_VALUE_RANGE, VirtualNode
 
 logger = logging.getLogger(__name__)
 
+ENABLE_WINDOW = 0.05  # rad: following-error window for the first CSP target after enabling
+
 STATUS_BITS = {
     p.NOT_READY_TO_SWITCH_ON: 0x0000,
     p.SWITCH_ON_DISABLED: 0x0040,
@@ -318,7 +320,10 @@ class VirtualDrive(VirtualNode):
             return
         previous = self._last_target if self._last_target is not None else u.to_counts(self._demand_pos or 0.0)
         vmax = self._od(p.MAX_PROFILE_VELOCITY)
-        if vmax != 0xFFFFFFFF and abs(target - previous) > 1.5 * vmax * dt + 2:
+        # The first target after enabling is measured against the actual position, which
+        # carries encoder noise: it may lie anywhere inside the following-error window.
+        slack = 2 if self._last_target is not None else u.to_counts(ENABLE_WINDOW)
+        if vmax != 0xFFFFFFFF and abs(target - previous) > 1.5 * vmax * dt + slack:
             self.fault(p.EMCY_REFERENCE_LIMIT, f"target position jumps {target - previous} counts in one cycle")
             return
         self._last_target = target
