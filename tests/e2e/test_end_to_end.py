@@ -45,7 +45,7 @@ def test_silenced_drive_stops_every_drive_within_three_heartbeat_periods():
 
 def test_half_the_frames_lost_is_a_safe_stop():
     r = _scenario("drop50", "stop", FaultSpec(start=ONSET, drop=0.5, direction="both"), names=("heartbeat", "stale"))
-    assert r["passed"], r
+    assert r["passed"], (r["checks"], r["message"], r["reaction_s"])
 
 
 def test_frozen_imu_is_detected_and_stops_the_robot():
