@@ -10,6 +10,7 @@ lives in the environment, or on the other side of a CAN bus.
 from __future__ import annotations
 
 import math
+import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -113,9 +114,13 @@ class TrackedRobotSim:
             path = urdf_path(self.robot)
         else:
             # A centre-of-mass offset needs a different inertial origin in the URDF.
-            path = self._urdf_dir / "robot.urdf"
+            # pybullet caches a URDF by its path for the life of the process (through
+            # resetSimulation), so each offset gets its own file name.
+            path = self._urdf_dir / "robot_com_{:+.6f}_{:+.6f}.urdf".format(*dyn.com_offset)
             path.write_text(generate_urdf(self.robot, mesh_dir=str(DATA_DIR) + "/", com_offset=dyn.com_offset))
         self.robot_id = p.loadURDF(str(path), [0, 0, 1.0], physicsClientId=c)
+        if path.parent == self._urdf_dir:
+            path.unlink()
         rid = self.robot_id
         names = {p.getJointInfo(rid, j, physicsClientId=c)[12].decode(): j for j in range(p.getNumJoints(rid, physicsClientId=c))}
         self.track_links = [names["left_track"], names["right_track"]]
@@ -335,3 +340,4 @@ class TrackedRobotSim:
             except p.error:
                 pass
             self.client = -1
+            shutil.rmtree(self._urdf_dir, ignore_errors=True)

@@ -63,6 +63,26 @@ def test_randomisation_draws_every_term_from_the_env_rng():
         env.close()
 
 
+def test_each_episode_loads_its_own_centre_of_mass_whatever_ran_before():
+    # pybullet caches URDFs by path: a regression here freezes the COM at the first episode.
+    import pybullet as p
+
+    env = FlipperEnv()
+    try:
+        w = env.world
+        seen = []
+        for seed in (3, 4, 5):
+            env.reset(seed=seed)
+            com = np.asarray(p.getDynamicsInfo(w.robot_id, -1, physicsClientId=w.client)[3][:2])
+            seen.append((com, np.asarray(env.sample.dynamics.com_offset)))
+        offsets = [o for _, o in seen]
+        assert not np.allclose(offsets[0], offsets[1])  # the draws differ, so the test can fail
+        for (com, off), (com0, off0) in zip(seen[1:], seen[:1] * 2):
+            np.testing.assert_allclose(com - com0, off - off0, atol=1e-9)
+    finally:
+        env.close()
+
+
 def test_randomisation_off_gives_nominal_values():
     env = FlipperEnv(randomize=False)
     try:
