@@ -6,7 +6,7 @@ the hardware layer over the virtual CAN bus on the simulator-backed robot
 (lockstep).  Prints both success rates, the per-seed disagreements and the
 sim-to-real gap on the `shifted` plant; writes a JSON file.
 
-    python -m flipperctl.tools.agreement --policy shipped --seeds 20 --out out/agreement.json
+    python -m flipperctl.tools.agreement --policy shipped --seeds 30 --workers 2 --out out/agreement.json
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import argparse
 import json
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -23,15 +24,15 @@ from ..policies.evaluation import load_suite, make_eval_env, resolve_policy, run
 from .e2e import run_over_can
 
 
-def compare(policy: str, suite_name: str, seeds: int, first_seed: int) -> dict:
+def _episodes(policy: str, suite_name: str, seeds: list[int]) -> list[dict]:
+    """Both runs of each seed in ``seeds``: one row per seed."""
     suite = load_suite(suite_name)
     entry = suite["entry"][0]
     env = make_eval_env(entry["terrain"], entry["difficulty"], entry.get("config"))
     pol = resolve_policy(policy, env)
     rows = []
     try:
-        for i in range(seeds):
-            seed = first_seed + i
+        for seed in seeds:
             t0 = time.time()
             sim = run_episode(env, pol, seed)
             t1 = time.time()
@@ -47,6 +48,23 @@ def compare(policy: str, suite_name: str, seeds: int, first_seed: int) -> dict:
             print(f"{suite_name} seed {seed}: sim {'ok' if sim['success'] else '--'}  can {'ok' if can_rec['success'] else '--'}  {sim['terrain']} d={sim['difficulty']:.2f}", flush=True)
     finally:
         env.close()
+    return rows
+
+
+def compare(policy: str, suite_name: str, seeds: int, first_seed: int, workers: int = 1) -> dict:
+    """Sim-only vs over-CAN success on ``seeds`` consecutive seeds of a suite's first entry.
+
+    With ``workers`` > 1 the seeds are split between processes; every episode is
+    seeded on its own, so the split does not change any result.
+    """
+    all_seeds = list(range(first_seed, first_seed + seeds))
+    if workers <= 1:
+        rows = _episodes(policy, suite_name, all_seeds)
+    else:
+        chunks = [all_seeds[k::workers] for k in range(workers)]
+        with ProcessPoolExecutor(workers) as pool:
+            parts = list(pool.map(_episodes, [policy] * workers, [suite_name] * workers, chunks))
+        rows = sorted((r for part in parts for r in part), key=lambda r: r["seed"])
     sim_rate = float(np.mean([r["sim_success"] for r in rows]))
     can_rate = float(np.mean([r["can_success"] for r in rows]))
     return {
@@ -62,13 +80,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--first-seed", type=int, default=20000, help="first seed (default: nominal's held-out seeds)")
     ap.add_argument("--suites", nargs="+", default=["nominal", "shifted"])
+    ap.add_argument("--workers", type=int, default=1, help="processes per suite (default: 1)")
     ap.add_argument("--out", default="out/agreement.json")
     ap.add_argument("--markdown", default=None, metavar="FILE", help="also write the section into this file (e.g. BENCHMARKS.md)")
     args = ap.parse_args(argv)
     from .benchmarks_md import machine_line, update_section
 
     machine = machine_line()
-    results = [compare(args.policy, s, args.seeds, args.first_seed) for s in args.suites]
+    results = [compare(args.policy, s, args.seeds, args.first_seed, args.workers) for s in args.suites]
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(results, indent=1))
     for r in results:
