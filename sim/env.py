@@ -98,6 +98,10 @@ class FlipperEnv(gym.Env):
 
     # -- gymnasium API ----------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        """Options: ``terrain``, ``difficulty``, ``difficulty_range``, ``speed`` override the
+        draws; ``noise_seed`` keeps the seed's course, dynamics and start but gives the
+        sensor noise and timing jitter a stream of their own (the same episode, re-run
+        as another robot's sensors would see it)."""
         super().reset(seed=seed)
         rng = self.np_random
         cfg = self.config
@@ -113,6 +117,8 @@ class FlipperEnv(gym.Env):
         self.world.reset_robot(flippers)
         self.sensors.noise = self.sample.noise
         speed = float(options.get("speed", rng.uniform(*cfg.task.speed)))
+        if "noise_seed" in options:
+            self.np_random = rng = np.random.default_rng(int(options["noise_seed"]))
         self.operator = HeadingHoldOperator(speed, cfg.task.heading_gain, robot=self.robot)
 
         st = self.world.true_state()

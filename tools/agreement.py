@@ -24,6 +24,9 @@ from ..policies.evaluation import load_suite, make_eval_env, resolve_policy, run
 from .e2e import run_over_can
 
 
+NOISE_SEED_OFFSET = 1_000_000
+
+
 def _episodes(policy: str, suite_name: str, seeds: list[int]) -> list[dict]:
     """Both runs of each seed in ``seeds``: one row per seed."""
     suite = load_suite(suite_name)
@@ -36,16 +39,19 @@ def _episodes(policy: str, suite_name: str, seeds: list[int]) -> list[dict]:
             t0 = time.time()
             sim = run_episode(env, pol, seed)
             t1 = time.time()
+            # The same episode with another sensor-noise stream: how often a seed's
+            # outcome flips on noise alone, the floor for sim-vs-CAN disagreement.
+            resampled = run_episode(env, pol, seed, options={"noise_seed": seed + NOISE_SEED_OFFSET})
             can_rec = run_over_can(policy, entry["terrain"], entry["difficulty"], seed, env_config=entry.get("config"))
             rows.append({
                 "seed": seed, "terrain": sim["terrain"], "difficulty": sim["difficulty"],
-                "sim_success": sim["success"], "can_success": can_rec["success"],
+                "sim_success": sim["success"], "can_success": can_rec["success"], "sim_resampled_success": resampled["success"],
                 "sim_time": sim["time_to_goal"], "can_time": can_rec["time_to_goal"],
                 "sim_max_pitch_deg": float(np.degrees(sim["max_abs_pitch"])), "can_max_pitch_deg": float(np.degrees(can_rec["max_abs_pitch"])),
                 "can_safety_stopped": can_rec["safety_stopped"],
                 "sim_wall_s": round(t1 - t0, 2), "can_wall_s": round(can_rec["wall_seconds"], 2),
             })
-            print(f"{suite_name} seed {seed}: sim {'ok' if sim['success'] else '--'}  can {'ok' if can_rec['success'] else '--'}  {sim['terrain']} d={sim['difficulty']:.2f}", flush=True)
+            print(f"{suite_name} seed {seed}: sim {'ok' if sim['success'] else '--'}  sim/noise {'ok' if resampled['success'] else '--'}  can {'ok' if can_rec['success'] else '--'}  {sim['terrain']} d={sim['difficulty']:.2f}", flush=True)
     finally:
         env.close()
     return rows
@@ -67,9 +73,12 @@ def compare(policy: str, suite_name: str, seeds: int, first_seed: int, workers: 
         rows = sorted((r for part in parts for r in part), key=lambda r: r["seed"])
     sim_rate = float(np.mean([r["sim_success"] for r in rows]))
     can_rate = float(np.mean([r["can_success"] for r in rows]))
+    resampled_rate = float(np.mean([r["sim_resampled_success"] for r in rows]))
     return {
         "suite": suite_name, "policy": policy, "seeds": seeds, "first_seed": first_seed,
         "sim_success_rate": sim_rate, "can_success_rate": can_rate, "difference_points": round(100 * (can_rate - sim_rate), 1),
+        "sim_resampled_success_rate": resampled_rate,
+        "noise_flips": sum(r["sim_success"] != r["sim_resampled_success"] for r in rows),
         "disagreements": [r for r in rows if r["sim_success"] != r["can_success"]], "episodes": rows,
     }
 
@@ -104,11 +113,15 @@ SECTION = "## Simulator vs over CAN, and the sim-to-real gap (issue 5)"
 def section(results: list[dict], machine: str, argv: str) -> str:
     lines = [SECTION, "", f"Command: `python -m flipperctl.tools.agreement {argv}`", "", f"Machine: {machine}.", "",
              "Each seed's course, randomisation and start pose driven twice: by `flipper eval`'s episode runner in the "
-             "simulator, and through the hardware layer over the virtual CAN bus on the simulator-backed robot (lockstep).", "",
-             "| plant | policy | seeds | simulator only | over CAN | difference | seeds that disagree |", "|---|---|---|---|---|---|---|"]
+             "simulator, and through the hardware layer over the virtual CAN bus on the simulator-backed robot (lockstep). "
+             "The over-CAN run has the same course, dynamics and start but its own sensor-noise stream, so as a control the "
+             "simulator also drives each seed a second time with another noise stream (`noise_seed`): the seeds whose outcome "
+             "flips on noise alone.", "",
+             "| plant | policy | seeds | simulator only | over CAN | difference | seeds that disagree | simulator, other noise | seeds that flip on noise alone |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         lines.append(f"| {r['suite']} | {r['policy']} | {r['seeds']} | {100 * r['sim_success_rate']:.0f}% | {100 * r['can_success_rate']:.0f}% | "
-                     f"{r['difference_points']:+.0f} points | {len(r['disagreements'])} |")
+                     f"{r['difference_points']:+.0f} points | {len(r['disagreements'])} | {100 * r['sim_resampled_success_rate']:.0f}% | {r['noise_flips']} |")
     nominal = next((r for r in results if r["suite"].startswith("nominal")), None)
     shifted = next((r for r in results if r["suite"] == "shifted"), None)
     if nominal and shifted:

@@ -83,6 +83,21 @@ def test_each_episode_loads_its_own_centre_of_mass_whatever_ran_before():
         env.close()
 
 
+def test_noise_seed_keeps_the_episode_and_resamples_only_the_noise():
+    env = FlipperEnv(terrain="mixed")
+    try:
+        o1, i1 = env.reset(seed=5)
+        o2, i2 = env.reset(seed=5, options={"noise_seed": 1})
+        o3, i3 = env.reset(seed=5, options={"noise_seed": 1})
+        o4, _ = env.reset(seed=5, options={"noise_seed": 2})
+    finally:
+        env.close()
+    assert i1["randomization"] == i2["randomization"] and i1["terrain"] == i2["terrain"]
+    assert i1["speed_command"] == i2["speed_command"] and i1["goal_x"] == i2["goal_x"]
+    np.testing.assert_array_equal(o2, o3)
+    assert not np.array_equal(o1, o2) and not np.array_equal(o2, o4)
+
+
 def test_randomisation_off_gives_nominal_values():
     env = FlipperEnv(randomize=False)
     try:
