@@ -22,6 +22,7 @@ import numpy as np
 
 from ..hardware.config import HardwareConfig
 from ..hardware.controller import FlipperController
+from ..hardware.errors import ArmingError
 from ..hardware.timing import RateScheduler
 from ..hardware.virtual import VirtualRobot
 from ..hardware.virtual.faults import FaultRelay, FaultSpec
@@ -29,6 +30,7 @@ from ..sim.plant import SimPerception, SimPlant
 from .e2e_policy import controller_policy
 
 _channels = itertools.count()
+REARM_PATIENCE = 2.0  # s the operator keeps trying to re-arm after a fault cleared
 
 
 def run_over_can(
@@ -104,6 +106,8 @@ def run_over_can(
             sched = RateScheduler(cfg.timing.period, cfg.timing.spin) if realtime else None
             flipper_min, flipper_max = np.full(4, np.inf), np.full(4, -np.inf)
             rearmed = 0
+            arm_refusals: list[str] = []
+            rearm_deadline: float | None = None
             while not st["done"] and cycles < limit:
                 if ctl.supervisor.stopped:
                     cleared = relay is None or (relay.spec.stop is not None and not relay.active() and time.monotonic() - relay._t0 > relay.spec.stop)
@@ -114,7 +118,17 @@ def run_over_can(
                             continue
                         break
                     ctl.reset_faults()
-                    ctl.arm()
+                    try:
+                        ctl.arm()
+                    except ArmingError as exc:
+                        # A node not back yet (its next heartbeat still due): the operator
+                        # tries again, for REARM_PATIENCE s after the fault cleared.
+                        arm_refusals.append(str(exc))
+                        if rearm_deadline is None:
+                            rearm_deadline = time.monotonic() + REARM_PATIENCE
+                        if time.monotonic() > rearm_deadline:
+                            break
+                        continue
                     rearmed += 1
                 if sched is not None:
                     sched.wait()
@@ -154,6 +168,7 @@ def run_over_can(
         "stuck": bool(st["stuck"]),
         "safety_stopped": stopped,
         "rearmed": rearmed,
+        "arm_refusals": arm_refusals,
         "flipper_min": flipper_min.tolist(),
         "flipper_max": flipper_max.tolist(),
         "wall_seconds": time.perf_counter() - t_wall,

@@ -148,6 +148,7 @@ def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", 
         "implausible_tpdos": rec["report"].get("implausible_tpdos", {}),
         "invalid_actions": rec["report"]["safety"].get("invalid_actions", 0),
         "overruns": rec["report"]["timing"].get("overruns"),
+        "arm_refusals": rec.get("arm_refusals", []),
         "faults_applied": rec.get("faults", {}),
         "log": str(log),
     }
@@ -171,6 +172,8 @@ def markdown(results: list[dict]) -> str:
             extra.append(f"{r['invalid_actions']} invalid actions held")
         if r["overruns"]:
             extra.append(f"{r['overruns']} overruns")
+        if r.get("arm_refusals"):
+            extra.append(f"re-arm refused {len(r['arm_refusals'])} times first ({r['arm_refusals'][0]})")
         if extra:
             obs += " (" + "; ".join(extra) + ")"
         rt = f"{1000 * r['reaction_s']:.0f} ms" if r["reaction_s"] is not None else "-"
@@ -179,13 +182,13 @@ def markdown(results: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def section(results: list[dict], argv: str, machine: str, policy: str) -> str:
+def section(results: list[dict], argv: str, machine: str, policy: str, scheduling: str = "normal scheduling") -> str:
     passed = sum(r["passed"] for r in results)
     return "\n".join([
         SECTION, "",
         f"Command: `python -m flipperctl.tools.fault_matrix {argv}`", "",
         f"Machine: {machine}. Policy `{policy}` on a flat course through the hardware layer, virtual robot and "
-        f"controller in real time; the fault starts {ONSET:.0f} s after the drives are enabled (FaultRelay between the "
+        f"controller in real time ({scheduling}); the fault starts {ONSET:.0f} s after the drives are enabled (FaultRelay between the "
         "controller's and the devices' channels, or a policy wrapper). Every scenario also checks that no flipper "
         "left its soft limits and that the CAN log holds every frame an independent listener saw on the controller's channel.", "",
         f"{passed} of {len(results)} scenarios behaved as expected.", "",
@@ -200,10 +203,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--policy", default="baseline", help="'baseline' or an exported policy / shipped name")
     ap.add_argument("--only", default=None, help="run only scenarios whose name contains this")
     ap.add_argument("--markdown", default=None, metavar="FILE", help="also write the table into this file's fault section (e.g. BENCHMARKS.md)")
+    ap.add_argument("--rt-priority", type=int, default=0, help="run under SCHED_FIFO at this priority, as on the robot (default: 0, normal scheduling)")
     args = ap.parse_args(argv)
+    from ..hardware.timing import set_realtime_priority
     from .benchmarks_md import machine_line
 
     machine = machine_line()
+    fifo = set_realtime_priority(args.rt_priority)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = []
@@ -219,7 +225,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.markdown:
         from .benchmarks_md import update_section
 
-        update_section(Path(args.markdown), SECTION, section(results, " ".join(argv if argv is not None else sys.argv[1:]), machine, args.policy))
+        update_section(Path(args.markdown), SECTION, section(results, " ".join(argv if argv is not None else sys.argv[1:]), machine, args.policy,
+                                                             f"SCHED_FIFO {args.rt_priority}" if fifo else "normal scheduling"))
     return 0 if all(r["passed"] for r in results) else 1
 
 
