@@ -38,12 +38,16 @@ def _train(name: str, reward: str, seed: int, randomize: bool, timesteps: int, r
     return out
 
 
-def _evaluate(run: Path, suite: str, episodes: int) -> dict:
-    export = run / "export"
-    subprocess.run([sys.executable, "-m", "flipperctl.tools.cli", "export", "--run", str(run), "--out", str(export)], check=True, capture_output=True)
+def _evaluate(run: Path, suite: str, episodes: int, policy: str | None = None) -> dict:
+    """Export ``run`` and evaluate it on ``suite``; with ``policy`` (e.g. 'baseline'), that
+    policy instead, its results kept in ``run``."""
+    if policy is None:
+        policy = str(run / "export")
+        subprocess.run([sys.executable, "-m", "flipperctl.tools.cli", "export", "--run", str(run), "--out", policy], check=True, capture_output=True)
     out = run / f"eval_{suite}.json"
     if not out.exists():
-        subprocess.run([sys.executable, "-m", "flipperctl.tools.cli", "eval", "--policy", str(export), "--suite", suite,
+        run.mkdir(parents=True, exist_ok=True)
+        subprocess.run([sys.executable, "-m", "flipperctl.tools.cli", "eval", "--policy", policy, "--suite", suite,
                         "--episodes", str(episodes), "--json", str(out)], check=True, capture_output=True)
     return json.loads(out.read_text())["summary"]
 
@@ -77,6 +81,9 @@ def main(argv: list[str] | None = None) -> int:
     with ThreadPoolExecutor(max_workers=2) as pool:
         nominal = dict(zip(runs, pool.map(lambda n: _evaluate(runs[n], "nominal_mixed", args.episodes) if "_dr_" in n else None, runs)))
         shifted = dict(zip(runs, pool.map(lambda n: _evaluate(runs[n], "shifted", args.episodes) if "dense" in n else None, runs)))
+        # The hand-made controller on the same suites and seeds: the reference both tables need.
+        reference = dict(zip(("nominal_mixed", "shifted"), pool.map(lambda suite: _evaluate(root / "baseline", suite, args.episodes, "baseline"), ("nominal_mixed", "shifted"))))
+    results["baseline"] = {suite: r["success_rate"] for suite, r in reference.items()}
     for reward in REWARDS:
         results["reward"][reward] = [nominal[f"{args.algo}_{reward}_dr_s{s}"]["success_rate"] for s in args.seeds]
     for label, tag in (("on", "dr"), ("off", "nodr")):
@@ -103,9 +110,13 @@ def table(results: dict) -> str:
     lines += ["| reward (randomisation on), `nominal_mixed` | success per seed | mean |", "|---|---|---|"]
     for k, v in results["reward"].items():
         lines.append(f"| {k} | {', '.join(f'{100 * x:.0f}%' for x in v)} | {100 * np.mean(v):.0f}% |")
+    if "baseline" in results:
+        lines.append(f"| (baseline controller, same episodes) | | {100 * results['baseline']['nominal_mixed']:.0f}% |")
     lines += ["", "| randomisation (dense reward), `shifted` | success per seed | mean |", "|---|---|---|"]
     for k, v in results["randomization"].items():
         lines.append(f"| {k} | {', '.join(f'{100 * x:.0f}%' for x in v)} | {100 * np.mean(v):.0f}% |")
+    if "baseline" in results:
+        lines.append(f"| (baseline controller, same episodes) | | {100 * results['baseline']['shifted']:.0f}% |")
     return "\n".join(lines) + "\n"
 
 
@@ -122,6 +133,10 @@ def plot(results: dict, folder: Path) -> None:
         ax.bar(names, [100 * np.mean(data[n]) for n in names], color="C0", alpha=0.6)
         for i, n in enumerate(names):
             ax.plot([i] * len(data[n]), [100 * v for v in data[n]], "ko")
+        if "baseline" in results:
+            suite = "nominal_mixed" if key == "reward" else "shifted"
+            ax.axhline(100 * results["baseline"][suite], color="C3", ls="--", label="baseline controller")
+            ax.legend(loc="lower right", fontsize=8)
         ax.set_ylabel("success (%)")
         ax.set_ylim(0, 105)
         ax.set_title(f"{results['algo'].upper()}: {title}", fontsize=10)
