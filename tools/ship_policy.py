@@ -48,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", default="best", help="best, final, or a step count (default: best)")
     ap.add_argument("--evals", default=None, help="folder of report_policies results (NAME_SUITE.json) to ship with it")
     ap.add_argument("--eval-name", default=None, help="the policy's name in those results (default: --name)")
+    ap.add_argument("--note", default=None, help="a paragraph for the README (for example what changed since training)")
     args = ap.parse_args(argv)
     run = Path(args.run)
     model, vn, step = choose(run, args.checkpoint)
@@ -71,12 +72,12 @@ def main(argv: list[str] | None = None) -> int:
             data = json.loads(f.read_text())
             shutil.copy(f, out / f"eval_{suite}.json")
             evals[suite] = data["summary"]
-    (out / "README.md").write_text(readme(args.name, meta, step, evals))
+    (out / "README.md").write_text(readme(args.name, meta, step, evals, args.note))
     print(f"shipped {model} as {out}")
     return 0
 
 
-def readme(name: str, meta: dict, step: int | None, evals: dict) -> str:
+def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | None = None) -> str:
     cmd = " ".join(meta.get("command") or [])
     lines = [
         f"# Shipped policy `{name}`",
@@ -97,6 +98,7 @@ def readme(name: str, meta: dict, step: int | None, evals: dict) -> str:
         f"python -m flipperctl.tools.ship_policy --run {meta.get('run_dir')} --name {name}",
         "```",
         "",
+        *([note, ""] if note else []),
         "Files: policy.safetensors + policy.json (the export the robot loads), config.toml (hyperparameters), "
         "training.json (command, config, versions, machine), evaluations.json and learning_curve.png (held-out "
         "evaluations during training), eval_SUITE.json (per-episode records and summary).",
