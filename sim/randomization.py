@@ -36,7 +36,9 @@ Term = Callable[[EpisodeSample, np.random.Generator, tuple[float, float]], float
 
 
 def _u(rng: np.random.Generator, r: tuple[float, float]) -> float:
-    return float(rng.uniform(r[0], r[1])) if r[1] > r[0] else float(r[0])
+    # Draws even for a single-point range: every config consumes the same numbers, so a
+    # seed gives the same course under nominal and under shifted dynamics.
+    return float(rng.uniform(r[0], r[1]))
 
 
 def mass(s: EpisodeSample, rng, r) -> float:

@@ -98,6 +98,22 @@ def test_noise_seed_keeps_the_episode_and_resamples_only_the_noise():
     assert not np.array_equal(o1, o2) and not np.array_equal(o2, o4)
 
 
+def test_fixed_dynamics_keep_the_course_a_seed_gives():
+    # The shifted suite fixes terms to single values; the sim-to-real gap compares the same courses.
+    fixed = {"randomization": {"terms": {"mass": [1.3, 1.3], "latency": [0.06, 0.06], "imu_noise": [3.0, 3.0]}}}
+    a, b = FlipperEnv(terrain="mixed"), FlipperEnv(terrain="mixed", config=fixed)
+    try:
+        for seed in (1, 2):
+            _, ia = a.reset(seed=seed)
+            _, ib = b.reset(seed=seed)
+            assert (ia["terrain"], ia["difficulty"], ia["goal_x"], ia["speed_command"]) == (ib["terrain"], ib["difficulty"], ib["goal_x"], ib["speed_command"])
+            np.testing.assert_array_equal(np.asarray(a.course.boxes, dtype=object), np.asarray(b.course.boxes, dtype=object))
+            assert ib["randomization"]["mass"] == 1.3 and ia["randomization"]["mass"] != 1.3
+    finally:
+        a.close()
+        b.close()
+
+
 def test_randomisation_off_gives_nominal_values():
     env = FlipperEnv(randomize=False)
     try:
