@@ -128,12 +128,32 @@ def section(results: list[dict], machine: str, argv: str) -> str:
         lines += ["", f"Sim-to-real gap (nominal plant vs the shifted stand-in for the real robot, both over CAN): "
                   f"{100 * nominal['can_success_rate']:.0f}% -> {100 * shifted['can_success_rate']:.0f}% "
                   f"({100 * (shifted['can_success_rate'] - nominal['can_success_rate']):+.0f} points)."]
+        gap = paired_gap(nominal, shifted)
+        if gap:
+            lines += [f"A seed draws the same course on both plants, so the gap is paired: over CAN, {gap['can_lost']} seeds reach "
+                      f"the goal on the nominal plant and fail on the shifted one, {gap['can_gained']} the reverse; in the "
+                      f"simulator alone {gap['sim_lost']} and {gap['sim_gained']} (of {gap['seeds']} seeds)."]
     for r in results:
         for d in r["disagreements"]:
             lines.append(f"- {r['suite']} seed {d['seed']} ({d['terrain']}, difficulty {d['difficulty']:.2f}): simulator "
                          f"{'reached the goal' if d['sim_success'] else 'failed'}, over CAN {'reached the goal' if d['can_success'] else 'failed'}"
                          + (" (safety stop)" if d["can_safety_stopped"] else ""))
     return "\n".join(lines) + "\n"
+
+
+def paired_gap(nominal: dict, shifted: dict) -> dict | None:
+    """Seeds that succeed on the nominal plant and fail on the shifted one (lost), and the
+    reverse (gained), on the seeds both ran with the same course."""
+    a = {r["seed"]: r for r in nominal["episodes"]}
+    b = {r["seed"]: r for r in shifted["episodes"]}
+    both = [s for s in a if s in b and a[s]["terrain"] == b[s]["terrain"] and a[s]["difficulty"] == b[s]["difficulty"]]
+    if not both:
+        return None
+    out = {"seeds": len(both)}
+    for mode in ("sim", "can"):
+        out[f"{mode}_lost"] = sum(a[s][f"{mode}_success"] and not b[s][f"{mode}_success"] for s in both)
+        out[f"{mode}_gained"] = sum(b[s][f"{mode}_success"] and not a[s][f"{mode}_success"] for s in both)
+    return out
 
 
 if __name__ == "__main__":
