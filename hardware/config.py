@@ -19,6 +19,7 @@ from typing import Any
 from ..onboard.config import CONTROL_HZ, CYCLE_HZ
 from ..robot import DEFAULT_ROBOT, FLIPPER_NAMES, TRACK_NAMES, RobotDescription
 from .errors import HardwareConfigError
+from .protocol import ACCEL_FULL_SCALE
 
 
 def _check(cond: bool, field_name: str, message: str) -> None:
@@ -147,7 +148,9 @@ class SafetyConfig:
     position_margin: float = 0.2  # rad beyond the hard limits: a reading is garbage
     torque_margin: float = 1.5  # x rated torque: a torque reading is garbage
     gyro_range: float = 30.0  # rad/s
-    accel_range: float = 60.0  # m/s^2
+    # A slam off a step can exceed the accelerometer's 6.7 g: a saturated reading is a
+    # reading, not a corrupted frame, so only values beyond full scale are implausible.
+    accel_range: float = ACCEL_FULL_SCALE  # m/s^2
     velocity_margin: float = 5.0  # x max flipper / track speed: a velocity reading is garbage
     # Seconds the drives hold still (tracks stopped) before voltage is removed on deactivate.
     stop_hold_time: float = 0.3

@@ -87,6 +87,8 @@ NMT_STATES = {NMT_BOOTUP, NMT_STOPPED, NMT_OPERATIONAL, NMT_PRE_OPERATIONAL}
 GYRO_LSB = 1e-3  # rad/s per count: +-32.7 rad/s
 ACCEL_LSB = 2e-3  # m/s^2 per count: +-65.5 m/s^2 (6.7 g)
 ANGLE_LSB = 1e-4  # rad per count: +-3.2767 rad covers +-pi
+# What an INTEGER16 carries: the IMU saturates here (the virtual one too, through to_int16).
+ACCEL_FULL_SCALE = 32768 * ACCEL_LSB  # m/s^2
 
 # -- EMCY codes used by the virtual drives (CiA 301 / CiA 402) --------------------
 EMCY_NO_ERROR = 0x0000

@@ -166,3 +166,21 @@ def test_a_failed_heartbeat_send_does_not_silence_the_heartbeat(robot, make_cont
     assert ctl._heartbeat_task.thread.is_alive()
     assert ctl.supervisor.state == SafetyState.ARMED  # one lost heartbeat is within the drives' timeout
     assert all(d.state == p.OPERATION_ENABLED for d in robot.drives.values())
+
+
+def test_a_saturated_accelerometer_is_a_reading_not_garbage(robot, make_controller, sniffer):
+    # Impacts saturate the accelerometer; dropping those frames made the IMU look stale.
+    ctl = _armed(make_controller, ConstantPolicy([0.0, 0.0, 0.0, 0.0, 1.0]))
+    for _ in range(5):
+        ctl.step()
+    saturated = _msg(0x28A, struct.pack("<hhh", 32767, -32768, 0))
+    for _ in range(10):
+        sniffer.send(saturated)
+        ctl.step()
+    assert ctl.imu.implausible == 0
+    assert ctl.supervisor.state == SafetyState.ARMED
+    beyond = _msg(0x38A, struct.pack("<hhh", 32767, 0, 0))  # roll 3.28 rad: beyond +-pi
+    sniffer.send(beyond)
+    ctl.step()
+    assert ctl.imu.implausible == 1
+
