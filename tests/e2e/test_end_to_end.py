@@ -1,7 +1,7 @@
 """The policy path over CAN frames only, on the simulator-backed virtual robot (issue 5).
 
 A fast subset: end to end on a few seeds, the main faults.  The full matrix is
-tools/fault_matrix.py and the 20-seed agreement tools/agreement.py (results in
+tools/fault_matrix.py and the 60-seed agreement tools/agreement.py (results in
 BENCHMARKS.md).
 """
 
