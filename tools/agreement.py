@@ -6,7 +6,7 @@ the hardware layer over the virtual CAN bus on the simulator-backed robot
 (lockstep).  Prints both success rates, the per-seed disagreements and the
 sim-to-real gap on the `shifted` plant; writes a JSON file.
 
-    python -m flipperctl.tools.agreement --policy shipped --seeds 30 --workers 2 --out out/agreement.json
+    python -m flipperctl.tools.agreement --policy shipped --seeds 60 --workers 2 --out out/agreement.json --markdown BENCHMARKS.md
 """
 
 from __future__ import annotations
