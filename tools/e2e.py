@@ -110,13 +110,13 @@ def run_over_can(
             rearm_deadline: float | None = None
             while not st["done"] and cycles < limit:
                 if ctl.supervisor.stopped:
-                    cleared = relay is None or (relay.spec.stop is not None and not relay.active() and time.monotonic() - relay._t0 > relay.spec.stop)
-                    if not (rearm and rearmed == 0 and cleared):
-                        if rearm and rearmed == 0:  # wait for the fault to clear, holding the stop
-                            ctl.step()
-                            cycles += 1
-                            continue
+                    if not rearm or rearmed:
                         break
+                    cleared = relay is None or (relay.spec.stop is not None and not relay.active() and time.monotonic() - relay._t0 > relay.spec.stop)
+                    if not cleared:  # hold the stop until the fault clears
+                        ctl.step()
+                        cycles += 1
+                        continue
                     ctl.reset_faults()
                     try:
                         ctl.arm()
