@@ -116,12 +116,13 @@ def run(seconds: float = 10.0, terrain: str = "mixed", seed: int = 0, repeats: i
 
 
 TARGETS = {"ratio": 0.70, "env_steps_per_s": 600.0}
+SECTION = "## Simulator throughput (issue 2)"  # its heading in BENCHMARKS.md
 
 
 def markdown(res: dict, command: str) -> str:
     ok = {k: res[k] >= v for k, v in TARGETS.items()}
     return "\n".join([
-        "## Simulator throughput (issue 2)",
+        SECTION,
         "",
         f"Command: `{command}`",
         "",

@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report", default="docs/ablations", help="folder for the table and plots")
     ap.add_argument("--markdown", default="BENCHMARKS.md", help="file whose ablation section is rewritten (default: BENCHMARKS.md)")
     args = ap.parse_args(argv)
-    from .benchmarks_md import machine_line, update_section
+    from .benchmarks_md import arguments, machine_line, update_section
 
     machine = machine_line()
     root = Path(args.root)
@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     (report / "ablations.md").write_text(table(results))
     plot(results, report)
     print(table(results))
-    text = "\n".join([SECTION, "", f"Command: `python -m flipperctl.tools.ablations {' '.join(argv if argv is not None else sys.argv[1:])}`", "",
+    text = "\n".join([SECTION, "", f"Command: `python -m flipperctl.tools.ablations {arguments(argv)}`", "",
                       f"Machine: {machine}; {(time.time() - t0) / 60:.0f} min, two runs at a time (one core each).", "",
                       table(results), f"Plots: {report / 'ablation_reward.png'}, {report / 'ablation_randomization.png'}.", ""])
     update_section(Path(args.markdown), SECTION, text)

@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="out/agreement.json")
     ap.add_argument("--markdown", default=None, metavar="FILE", help="also write the section into this file (e.g. BENCHMARKS.md)")
     args = ap.parse_args(argv)
-    from .benchmarks_md import machine_line, update_section
+    from .benchmarks_md import arguments, machine_line, update_section
 
     machine = machine_line()
     results = [compare(args.policy, s, args.seeds, args.first_seed, args.workers) for s in args.suites]
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{r['suite']}: sim {100 * r['sim_success_rate']:.0f}%  over CAN {100 * r['can_success_rate']:.0f}%  "
               f"(difference {r['difference_points']:+.0f} points, {len(r['disagreements'])} seeds disagree)")
     if args.markdown:
-        update_section(Path(args.markdown), SECTION, section(results, machine, " ".join(argv if argv is not None else sys.argv[1:])))
+        update_section(Path(args.markdown), SECTION, section(results, machine, arguments(argv)))
     return 0
 
 

@@ -97,13 +97,6 @@ def markdown(runs: list[dict[str, Any]], command: str) -> str:
     return "\n".join(lines)
 
 
-def update_section(path: Path, text: str) -> None:
-    """Replace (or append) only the hardware section of a markdown file."""
-    from .benchmarks_md import update_section as update
-
-    update(path, SECTION, text)
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=60.0, help="seconds per run (default: 60)")
     parser.add_argument("--rt-priority", type=int, nargs="+", default=[0], metavar="N",
@@ -121,7 +114,9 @@ def run(args: argparse.Namespace) -> int:
         args.json.write_text(text + "\n")
     if args.markdown is not None:
         cmd = "python -m flipperctl.tools.bench_hardware " + " ".join(sys.argv[1:]) if sys.argv[1:] else "python -m flipperctl.tools.bench_hardware"
-        update_section(args.markdown, markdown(runs, cmd))
+        from .benchmarks_md import update_section
+
+        update_section(args.markdown, SECTION, markdown(runs, cmd))
     return 0 if all(r["safety_ok"] for r in runs) else 1
 
 

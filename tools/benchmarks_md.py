@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import platform
 import re
+import sys
 from pathlib import Path
 
 DEFAULT = Path("BENCHMARKS.md")
@@ -16,6 +17,11 @@ def update_section(path: Path, section: str, text: str) -> None:
     pattern = re.compile(rf"^{re.escape(section)}\n.*?(?=^## |\Z)", re.S | re.M)
     new = pattern.sub(lambda _: text.rstrip("\n") + "\n\n", old) if pattern.search(old) else old.rstrip("\n") + "\n\n" + text.rstrip("\n") + "\n"
     path.write_text(new)
+
+
+def arguments(argv: list[str] | None) -> str:
+    """The script's arguments as typed, for the section's "Command:" line."""
+    return " ".join(sys.argv[1:] if argv is None else argv)
 
 
 def machine_line() -> str:

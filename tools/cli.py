@@ -143,10 +143,10 @@ def _bench_sim(args) -> int:
 
     res = run(seconds=args.seconds, terrain=args.terrain, repeats=args.repeats)
     if args.markdown:
-        from ..sim.benchmark import markdown
+        from ..sim.benchmark import SECTION, markdown
         from .benchmarks_md import update_section
 
-        update_section(Path(args.markdown), "## Simulator throughput (issue 2)", markdown(res, "flipper " + " ".join(sys.argv[1:])))
+        update_section(Path(args.markdown), SECTION, markdown(res, "flipper " + " ".join(sys.argv[1:])))
     if args.json:
         print(json.dumps(res))
     else:

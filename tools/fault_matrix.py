@@ -19,7 +19,6 @@ and the script checks it:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import tempfile
@@ -206,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rt-priority", type=int, default=0, help="run under SCHED_FIFO at this priority, as on the robot (default: 0, normal scheduling)")
     args = ap.parse_args(argv)
     from ..hardware.timing import set_realtime_priority
-    from .benchmarks_md import machine_line
+    from .benchmarks_md import arguments, machine_line, update_section
 
     machine = machine_line()
     fifo = set_realtime_priority(args.rt_priority)
@@ -223,9 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     (out / "faults.md").write_text(markdown(results))
     print(markdown(results))
     if args.markdown:
-        from .benchmarks_md import update_section
-
-        update_section(Path(args.markdown), SECTION, section(results, " ".join(argv if argv is not None else sys.argv[1:]), machine, args.policy,
+        update_section(Path(args.markdown), SECTION, section(results, arguments(argv), machine, args.policy,
                                                              f"SCHED_FIFO {args.rt_priority}" if fifo else "normal scheduling"))
     return 0 if all(r["passed"] for r in results) else 1
 

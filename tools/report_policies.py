@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ..policies.evaluation import evaluate, load_suite, markdown_table
 from ..policies.plots import plot_episode_trace, plot_success
-from .benchmarks_md import machine_line, update_section
+from .benchmarks_md import arguments, machine_line, update_section
 
 SECTION = "## Learned policies (issue 3)"
 
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
             s = res["summary"]
             mixed = s["by_entry"].get("mixed", s)
             print(f"{name:10s} {suite_name:8s} mixed {100 * mixed['success_rate']:5.1f}%  all {100 * s['success_rate']:5.1f}%  ({s['episodes']} episodes)", flush=True)
-    text = section(results, args.suites, machine, time.time() - t0, " ".join(sys.argv[1:]))
+    text = section(results, args.suites, machine, time.time() - t0, arguments(argv))
     if args.notes and Path(args.notes).exists():
         text += "\n" + Path(args.notes).read_text()
     if args.markdown:
