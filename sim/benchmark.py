@@ -1,10 +1,21 @@
 """Simulator throughput: our environment against raw pybullet stepping.
 
-Both are measured in the same run on the same robot and course: the raw rate is
-pybullet's stepSimulation in a tight loop (no Python work: no traction, sensors,
-filters or observations), the env rate is FlipperEnv.step with all of them.
-``ratio`` compares physics steps per second: env steps/s x physics steps per
-env step / raw physics steps/s.
+Both rates come from the same run, robot and courses.  The env rate is
+FlipperEnv.step with everything (belt traction, sensors, filters, heightmap,
+observation).  The raw rate is pybullet's stepSimulation alone, in a tight
+loop, from the states the env itself visits: every ``RAW_EVERY`` env steps the
+engine state is saved, stepped ``RAW_STEPS`` times with no Python work, and
+restored, so the env goes on from where it was.  The engine's cost depends on
+the state (contacts, which terrain boxes are near), and the robot parked at
+the start of a course costs it more than the robot driving (180-300 us against
+110-250 us per step on this machine): an earlier version of this benchmark
+measured the raw rate only there, which flattered the ratio (0.66 against
+0.3-0.5 from the visited states).  That figure is still reported, as
+``raw_physics_steps_per_s_at_start``.
+
+``ratio`` = env steps/s x physics steps per env step / raw physics steps/s.
+``time_shares`` splits an env step's wall time between its parts with
+perf_counter wrappers (a profiler would inflate the Python parts).
 """
 
 from __future__ import annotations
@@ -12,16 +23,23 @@ from __future__ import annotations
 import os
 import platform
 import time
+from collections import defaultdict
+from contextlib import contextmanager
+from typing import Iterator
 
 import numpy as np
 import pybullet as p
 
 from .env import FlipperEnv
 
+RAW_EVERY = 20  # env steps between raw-stepping samples
+RAW_STEPS = 50  # physics steps per raw sample
 
-def _raw_rate(env: FlipperEnv, seconds: float) -> float:
-    w = env.world
-    c = w.client
+
+def _raw_at_start(env: FlipperEnv, seconds: float) -> float:
+    """Raw stepping from the state after reset (the robot parked at the start)."""
+    c = env.world.client
+    sid = p.saveState(physicsClientId=c)
     for _ in range(50):
         p.stepSimulation(physicsClientId=c)
     n, t0 = 0, time.perf_counter()
@@ -29,69 +47,118 @@ def _raw_rate(env: FlipperEnv, seconds: float) -> float:
         for _ in range(100):
             p.stepSimulation(physicsClientId=c)
         n += 100
-    return n / (time.perf_counter() - t0)
+    rate = n / (time.perf_counter() - t0)
+    p.restoreState(sid, physicsClientId=c)
+    p.removeState(sid, physicsClientId=c)
+    return rate
 
 
-def _env_rate(env: FlipperEnv, seconds: float, seed: int) -> tuple[float, int]:
+def _raw_sample(env: FlipperEnv) -> float:
+    """Seconds for RAW_STEPS engine steps from the env's current state, which is then restored."""
+    c = env.world.client
+    sid = p.saveState(physicsClientId=c)
+    t0 = time.perf_counter()
+    for _ in range(RAW_STEPS):
+        p.stepSimulation(physicsClientId=c)
+    dt = time.perf_counter() - t0
+    p.restoreState(sid, physicsClientId=c)
+    p.removeState(sid, physicsClientId=c)
+    return dt
+
+
+def _measure(env: FlipperEnv, seconds: float, seed: int) -> tuple[float, float, int]:
+    """(env steps/s, raw physics steps/s from the visited states, episodes reset)."""
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
-    n, episodes, t0 = 0, 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
+    n, episodes, env_time, raw_time, raw_n = 0, 0, 0.0, 0.0, 0
+    while env_time < seconds:
+        if n % RAW_EVERY == 0:
+            raw_time += _raw_sample(env)
+            raw_n += RAW_STEPS
         a = rng.uniform(-1.0, 1.0, 5).astype(np.float32) * 0.5
+        t0 = time.perf_counter()
         _, _, term, trunc, _ = env.step(a)
         n += 1
         if term or trunc or n % 1200 == 0:
             env.reset()
             episodes += 1
-    return n / (time.perf_counter() - t0), episodes
+        env_time += time.perf_counter() - t0
+    return n / env_time, raw_n / raw_time, episodes
 
 
-def _profile(env: FlipperEnv, steps: int, seed: int) -> dict[str, float]:
-    """Share of env-step time spent in each part (cProfile, so slower than the timed runs)."""
-    import cProfile
-    import pstats
+@contextmanager
+def _timed(parts: dict[str, tuple[object, str]], acc: dict[str, float]) -> Iterator[None]:
+    """Wrap each ``owner.name`` (a module function or a class's method) with a
+    perf_counter accumulator for the duration of the block."""
+    saved = [(owner, name, getattr(owner, name)) for owner, name in parts.values()]
+    for label, (owner, name) in parts.items():
+        f = getattr(owner, name)
 
-    rng = np.random.default_rng(seed)
-    env.reset(seed=seed)
-    prof = cProfile.Profile()
-    prof.enable()
-    for _ in range(steps):
-        _, _, term, trunc, _ = env.step(rng.uniform(-0.5, 0.5, 5).astype(np.float32))
-        if term or trunc:
-            env.reset()
-    prof.disable()
-    st = pstats.Stats(prof).stats
-    total = sum(v[2] for k, v in st.items())  # tottime of everything
-    def cum(name: str, file_part: str = "") -> float:
-        # The outermost match only: nested functions of the same name are inside it.
-        return max([v[3] for k, v in st.items() if k[2] == name and file_part in k[0]] or [0.0])
+        def wrapper(*a, _f=f, _label=label, **k):
+            t0 = time.perf_counter()
+            try:
+                return _f(*a, **k)
+            finally:
+                acc[_label] += time.perf_counter() - t0
+
+        setattr(owner, name, wrapper)
+    try:
+        yield
+    finally:
+        for owner, name, f in saved:
+            setattr(owner, name, f)
+
+
+def _time_shares(env: FlipperEnv, steps: int, seed: int) -> dict[str, float]:
+    """Share of env.step's wall time spent in each part (episode resets excluded)."""
+    from ..onboard import FlipperTrajectory, ObservationBuilder, StateEstimator
+    from .sensors import SimSensors
+    from .tracks import TrackTraction
 
     parts = {
-        "pybullet stepSimulation": cum("<built-in method pybullet.stepSimulation>"),
-        "heightmap ray casts": cum("heightmap", "sensors"),
-        "belt traction (sim/tracks.py)": cum("apply", "tracks"),
-        "state estimators (filterpy)": cum("update", "estimation"),
-        "observation builder (incl. inpainting)": cum("build", "observation"),
-        "ruckig set-points": cum("step", "trajectory"),
+        "pybullet stepSimulation": (p, "stepSimulation"),
+        "heightmap ray casts": (SimSensors, "heightmap"),
+        "belt traction (sim/tracks.py)": (TrackTraction, "apply"),
+        "state estimators (filterpy)": (StateEstimator, "update"),
+        "observation builder (incl. inpainting)": (ObservationBuilder, "build"),
+        "ruckig set-points": (FlipperTrajectory, "step"),
     }
-    parts["everything else"] = total - sum(parts.values())
-    return {k: round(v / total, 3) for k, v in parts.items()}
+    acc: dict[str, float] = defaultdict(float)
+    rng = np.random.default_rng(seed)
+    total = 0.0
+    with _timed(parts, acc):
+        env.reset(seed=seed)
+        acc.clear()
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            _, _, term, trunc, _ = env.step(rng.uniform(-0.5, 0.5, 5).astype(np.float32))
+            total += time.perf_counter() - t0
+            if term or trunc:
+                before = dict(acc)
+                env.reset()
+                acc.clear()
+                acc.update(before)
+    shares = {label: acc[label] / total for label in parts}
+    shares["everything else"] = 1.0 - sum(shares.values())
+    return {k: round(v, 3) for k, v in shares.items()}
 
 
 def run(seconds: float = 10.0, terrain: str = "mixed", seed: int = 0, repeats: int = 3) -> dict:
-    """Median of ``repeats`` alternating measurements of both rates."""
+    """Median of ``repeats`` measurements, each on its own seed's courses."""
+    if seconds <= 0 or repeats < 1:
+        raise ValueError(f"seconds must be > 0 and repeats >= 1, got seconds={seconds}, repeats={repeats}")
     load = round(os.getloadavg()[0], 2)
     env = FlipperEnv(terrain=terrain)
     try:
-        env.reset(seed=seed)
-        raws, envs, eps = [], [], 0
+        raws, starts, envs, eps = [], [], [], 0
         for k in range(repeats):
             env.reset(seed=seed + k)
-            raws.append(_raw_rate(env, seconds / 2))
-            r, e = _env_rate(env, seconds, seed + k)
-            envs.append(r)
+            starts.append(_raw_at_start(env, seconds / 4))
+            rate, raw, e = _measure(env, seconds, seed + k)
+            envs.append(rate)
+            raws.append(raw)
             eps += e
-        shares = _profile(env, 300, seed)
+        shares = _time_shares(env, 600, seed)
         raw = float(np.median(raws))
         rate = float(np.median(envs))
         sub = env.config.physics.substeps
@@ -101,11 +168,14 @@ def run(seconds: float = 10.0, terrain: str = "mixed", seed: int = 0, repeats: i
             "physics_steps_per_env_step": sub,
             "ratio": round(rate * sub / raw, 3),
             "real_time_factor": round(rate / env.config.physics.control_hz, 2),
+            "raw_physics_steps_per_s_at_start": round(float(np.median(starts)), 1),
+            "ratio_at_start": round(rate * sub / float(np.median(starts)), 3),
             "control_hz": env.config.physics.control_hz,
             "physics_hz": env.config.physics.physics_hz,
             "terrain": terrain,
             "seconds_per_measurement": seconds,
             "repeats": repeats,
+            "raw_sampling": f"{RAW_STEPS} engine steps every {RAW_EVERY} env steps, state saved and restored",
             "episodes_reset_during_run": eps,
             "time_shares": shares,
             "machine": f"{os.cpu_count()} cores, {platform.machine()}, Python {platform.python_version()}",
@@ -121,6 +191,8 @@ SECTION = "## Simulator throughput (issue 2)"  # its heading in BENCHMARKS.md
 
 def markdown(res: dict, command: str) -> str:
     ok = {k: res[k] >= v for k, v in TARGETS.items()}
+    sh = res["time_shares"]
+    engine = sh["pybullet stepSimulation"]
     return "\n".join([
         SECTION,
         "",
@@ -130,22 +202,26 @@ def markdown(res: dict, command: str) -> str:
         "",
         "| figure | value | target |",
         "|---|---|---|",
-        f"| env steps/s (20 Hz control, all sensors, filters, heightmap, randomisation) | {res['env_steps_per_s']:.0f} | >= 600 ({'met' if ok['env_steps_per_s'] else 'not met'}) |",
-        f"| raw pybullet physics steps/s (same robot and course, no Python work) | {res['raw_physics_steps_per_s']:.0f} | |",
+        f"| env steps/s (20 Hz control, all sensors, filters, heightmap, randomisation, resets) | {res['env_steps_per_s']:.0f} | >= 600 ({'met' if ok['env_steps_per_s'] else 'not met'}) |",
+        f"| raw pybullet physics steps/s (same robot, from the states the env visits, no Python work) | {res['raw_physics_steps_per_s']:.0f} | |",
         f"| ratio (env steps/s x {res['physics_steps_per_env_step']} physics steps per env step / raw) | {res['ratio']:.2f} | >= 0.70 ({'met' if ok['ratio'] else 'not met'}) |",
         f"| real-time factor | {res['real_time_factor']:.1f} | |",
+        f"| raw physics steps/s with the robot parked at the start (the earlier, flattering reference) | {res['raw_physics_steps_per_s_at_start']:.0f} | |",
+        f"| ratio against that reference | {res['ratio_at_start']:.2f} | |",
         "",
-        f"Median of {res['repeats']} alternating measurements ({res['seconds_per_measurement']} s env, half that raw), terrain `{res['terrain']}`, "
-        f"{res['episodes_reset_during_run']} episode resets included.",
+        f"Median of {res['repeats']} measurements of {res['seconds_per_measurement']} s of env stepping, each on its own seed's "
+        f"courses (terrain `{res['terrain']}`, {res['episodes_reset_during_run']} episode resets included). Raw rate: "
+        f"{res['raw_sampling']}, so both rates cover the same states.",
         "",
-        "Where an env step's time goes (cProfile over 300 steps, same run):",
+        "Where an env step's time goes (perf_counter around each part, 600 steps, same run):",
         "",
         "| part | share |",
         "|---|---|",
-        *[f"| {k} | {100 * v:.0f}% |" for k, v in res["time_shares"].items()],
+        *[f"| {k} | {100 * v:.0f}% |" for k, v in sh.items()],
         "",
-        f"The physics engine gets {100 * res['time_shares']['pybullet stepSimulation']:.0f}% of the time under the profiler. "
-        "Meeting the ratio target would leave the Python side (belt traction once per physics step, 200 heightmap rays "
-        "at 10 Hz, three filters, the observation) under 43% of the engine's own time.",
+        f"The engine gets {100 * engine:.0f}% of an env step. A ratio of 0.70 would leave all the Python work "
+        "(belt traction before every physics step, 200 heightmap rays at 10 Hz, three filters, the observation, "
+        "the env's own bookkeeping) under 43% of the engine's time; it is now "
+        f"{100 * (1 - engine) / max(engine, 1e-9):.0f}%.",
         "",
     ])
