@@ -48,6 +48,9 @@ class TrainConfig:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     # Learn a correction of the baseline controller (policies.residual); 0 learns from scratch.
     residual_scale: float = 0.0
+    # Zero the policy's output layer at the start, so a residual policy begins as
+    # exactly the baseline controller and exploration noise is the only deviation.
+    zero_init_output: bool = False
     eval_every: int = 25_000
     eval_episodes: int = 10
     eval_seed: int = 10_000  # held-out: training episodes are seeded from the run seed
@@ -179,6 +182,8 @@ def train(
             "MlpPolicy", venv, seed=seed, device="cpu", verbose=0, tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **hp
         )
         done = 0
+        if config.zero_init_output:
+            zero_output_layer(model)
     meta = {
         "command": command,
         "algo": config.algo,
@@ -217,6 +222,24 @@ def train(
     if (out / "evaluations.json").exists():
         plot_learning_curve(out / "evaluations.json", out / "learning_curve.png", title=f"{config.algo.upper()} {env_id} ({reward_name}, seed {seed})")
     return summary
+
+
+def zero_output_layer(model) -> None:
+    """Zero the weights and bias of the layer that produces the action (the actor's
+    last Linear for TD3, with its target copy; the action net for A2C)."""
+    import torch
+
+    if hasattr(model, "actor"):  # TD3
+        layers = [m for m in model.actor.mu if isinstance(m, torch.nn.Linear)]
+        targets = [model.actor, model.actor_target]
+    else:  # A2C
+        layers = [model.policy.action_net]
+        targets = []
+    with torch.no_grad():
+        layers[-1].weight.zero_()
+        layers[-1].bias.zero_()
+    if targets:
+        targets[1].load_state_dict(targets[0].state_dict())
 
 
 def _versions() -> dict:

@@ -88,3 +88,28 @@ def test_bad_train_config_is_rejected(tmp_path):
     p.write_text('algo = "td3"\nlearning_rate = 3\n')
     with pytest.raises(ValueError, match="unknown keys"):
         TrainConfig.load(p)
+
+
+@pytest.mark.parametrize("algo", ["td3", "a2c"])
+def test_zero_init_output_makes_a_residual_policy_start_as_the_baseline(algo):
+    import gymnasium as gym
+    import numpy as np
+    from stable_baselines3 import A2C, TD3
+
+    import flipperctl.sim  # noqa: F401  (registers the ids)
+    from flipperctl.policies.training import zero_output_layer
+
+    env = gym.make("Flipper-Flat-v0")
+    try:
+        model = {"td3": TD3, "a2c": A2C}[algo]("MlpPolicy", env, seed=0, device="cpu", policy_kwargs={"net_arch": [16, 16]})
+        obs, _ = env.reset(seed=1)
+        before, _ = model.predict(obs, deterministic=True)
+        zero_output_layer(model)
+        after, _ = model.predict(obs, deterministic=True)
+        assert np.abs(before).max() > 1e-3  # a fresh network's output is not zero ...
+        np.testing.assert_array_equal(after, np.zeros(5, dtype=np.float32))  # ... and zeroed it is
+        if algo == "td3":
+            for a, b in zip(model.actor.parameters(), model.actor_target.parameters()):
+                assert torch.equal(a, b)
+    finally:
+        env.close()
