@@ -90,6 +90,7 @@ class FlipperEnv(gym.Env):
         self.sample = EpisodeSample()
         self.operator = HeadingHoldOperator(0.25, cfg.task.heading_gain, robot=cfg.robot)
         self._pending: deque = deque()
+        self._physics_step = 0
         self._torque_limit = cfg.robot.flipper.max_torque
         self._prev_action = np.zeros(self.mapping.size, dtype=np.float32)
         self._step_count = 0
@@ -127,6 +128,7 @@ class FlipperEnv(gym.Env):
         self.estimate = self.estimator.reset(reading)
         self._reading = reading
         self._pending.clear()
+        self._physics_step = 0
         self._torque_limit = self.robot.flipper.max_torque
         self._prev_action = self.mapping.to_action(np.clip(st.flipper_position, self.mapping.spec.target_low, self.mapping.spec.target_high), self._torque_limit)
         self._step_count = 0
@@ -155,7 +157,7 @@ class FlipperEnv(gym.Env):
             a = self._prev_action.copy()  # as on the robot: a non-finite action is replaced by a hold
         cmd = self.mapping.to_command(a)
         torque = min(cmd.torque_limit * self.sample.compliance_scale, self.robot.flipper.max_torque)
-        self._pending.append((self._latency_steps, cmd.targets, torque))
+        self._pending.append((self._physics_step + self._latency_steps, cmd.targets, torque))
 
         rng = self.np_random
         n = self.config.physics.substeps
@@ -171,6 +173,7 @@ class FlipperEnv(gym.Env):
             pos, vel = traj.step()
             world.set_flipper_setpoints(pos, vel, self._torque_limit)
             world.step()
+            self._physics_step += 1
         st = world.true_state()
         energy = float(np.abs(st.flipper_torque * st.flipper_velocity).sum()) * n * self.physics_dt
         body_force = world.body_contact_force()
@@ -192,13 +195,14 @@ class FlipperEnv(gym.Env):
         roll, pitch = float(st.rpy[0]), float(st.rpy[1])
         task = self.config.task
         # Upside down also counts, whatever the Euler angles say.
-        up_z = float(world.rotation()[2, 2])
+        rot = world.rotation()
+        up_z = float(rot[2, 2])
         tipped = abs(roll) > task.tip_roll or abs(pitch) > task.tip_pitch or up_z < 0.0
         goal = x >= self.course.goal_x
         stuck = (t - self._last_progress_time) > task.stuck_seconds
         terminated = bool(tipped or goal or stuck)
         reward = 10.0 * progress + (10.0 if goal else 0.0) - (10.0 if tipped else 0.0)
-        body_rates = world.rotation().T @ st.angular_velocity
+        body_rates = rot.T @ st.angular_velocity
         info = {
             "x": x,
             "progress": progress,
@@ -235,14 +239,9 @@ class FlipperEnv(gym.Env):
 
     # -- internals ------------------------------------------------------------
     def _apply_due_commands(self) -> None:
+        # Each queued command carries the physics step at which its latency has passed.
         q = self._pending
-        if not q:
-            return
-        # Age every queued command by one physics step; apply those whose latency has passed.
-        for i in range(len(q)):
-            left, targets, torque = q[i]
-            q[i] = (left - 1, targets, torque)
-        while q and q[0][0] < 0:
+        while q and q[0][0] <= self._physics_step:
             _, targets, torque = q.popleft()
             self.trajectory.set_target(targets)
             self._torque_limit = torque

@@ -73,7 +73,7 @@ class TrackTraction:
         self.total_mass = total_mass
         self.params = params or TractionParams()
         self.set_params(self.params)
-        self.track_speed = np.zeros(2)  # commanded belt speed, left and right (m/s)
+        self.track_speed = [0.0, 0.0]  # belt speed, left and right (m/s)
         self._prev: dict[int, list[tuple[float, float, float, float, float]]] | None = None
         self.match_radius = 0.03  # m, a contact that moved less than this on its link is the same contact
         # The latest per-step diagnostics (used by odometry, rewards and tests).
@@ -88,14 +88,14 @@ class TrackTraction:
         self._mu = (params.mu_long * params.traction_scale, params.mu_lat * params.traction_scale)
 
     def reset(self) -> None:
-        self.track_speed[:] = 0.0
+        self.track_speed[:] = [0.0, 0.0]
         self._prev = None
         self.last_contact_count = 0
         self.last_belt_slip[:] = 0.0
 
     def set_track_speeds(self, left: float, right: float) -> None:
-        self.track_speed[0] = left
-        self.track_speed[1] = right
+        self.track_speed[0] = float(left)
+        self.track_speed[1] = float(right)
 
     def apply(self) -> int:
         """Compute and apply the belt forces for the coming physics step.

@@ -72,6 +72,10 @@ class TrackedRobotSim:
         self.traction_config = traction or TractionConfig()
         self.dt = 1.0 / self.physics.physics_hz
         self.client = p.connect(p.DIRECT)
+        # The heightmap's rays are cast in a second client that holds only the terrain:
+        # in the physics client they would pass the robot's links, which pybullet
+        # tests (and masks out) at as much cost as the terrain itself.
+        self.ray_client = p.connect(p.DIRECT)
         self.robot_id = -1
         self.terrain_ids: list[int] = []
         self.course: Course | None = None
@@ -80,9 +84,11 @@ class TrackedRobotSim:
         self._new_world()
         self._load_robot(DynamicsSample())
         self.time = 0.0
-        self._track_cmd = np.zeros(2)
-        self._track_vel = np.zeros(2)
-        self._track_pos = np.zeros(2)
+        # Belt command, speed and travel, left and right: plain floats, as they are
+        # updated before every physics step.
+        self._track_cmd = [0.0, 0.0]
+        self._track_vel = [0.0, 0.0]
+        self._track_pos = [0.0, 0.0]
         self._prev_lin_vel = self._lin_vel = (0.0, 0.0, 0.0)
         self._torque_limit = -1.0
         self._flipper_force = [robot.flipper.max_torque] * 4
@@ -96,8 +102,10 @@ class TrackedRobotSim:
         p.setGravity(0, 0, -self.physics.gravity, physicsClientId=c)
         p.setTimeStep(self.dt, physicsClientId=c)
         p.setPhysicsEngineParameter(numSolverIterations=self.physics.solver_iterations, physicsClientId=c)
+        p.resetSimulation(physicsClientId=self.ray_client)
         self.robot_id = -1
         self.terrain_ids: list[int] = []
+        self._ray_terrain_ids: list[int] = []
 
     def reset_world(self, course: Course, dyn: DynamicsSample) -> None:
         """Rebuild the world: fresh engine, robot with ``dyn`` applied, terrain ``course``."""
@@ -153,31 +161,13 @@ class TrackedRobotSim:
         self.traction = TrackTraction(c, rid, link_side, total, self.dt)
 
     def set_course(self, course: Course) -> None:
-        """Replace the terrain with ``course``: static bodies of compound box shapes."""
-        c = self.client
+        """Replace the terrain with ``course``, in the physics client and the ray client."""
         for tid in self.terrain_ids:
-            p.removeBody(tid, physicsClientId=c)
-        self.terrain_ids = []
-        # pybullet builds at most 16 children into one compound shape (and silently
-        # drops the rest), so a course is split into bodies of up to 16 boxes.
-        for k in range(0, len(course.boxes), _MAX_COMPOUND):
-            boxes = course.boxes[k : k + _MAX_COMPOUND]
-            kw = dict(
-                shapeTypes=[p.GEOM_BOX] * len(boxes),
-                halfExtents=[b.half_extents for b in boxes],
-            )
-            pos = [b.centre for b in boxes]
-            orn = [p.getQuaternionFromEuler((0.0, b.pitch, 0.0)) for b in boxes]
-            col = p.createCollisionShapeArray(
-                collisionFramePositions=pos, collisionFrameOrientations=orn, physicsClientId=c, **kw
-            )
-            vis = p.createVisualShapeArray(visualFramePositions=pos, visualFrameOrientations=orn, physicsClientId=c, **kw)
-            tid = p.createMultiBody(0, col, vis, [0, 0, 0], physicsClientId=c)
-            p.changeVisualShape(tid, -1, rgbaColor=[0.62, 0.60, 0.55, 1.0], physicsClientId=c)
-            p.setCollisionFilterGroupMask(tid, -1, TERRAIN_GROUP, ROBOT_GROUP | TERRAIN_GROUP, physicsClientId=c)
-            # Engine friction is the product of both bodies'; the robot body's value carries it.
-            p.changeDynamics(tid, -1, lateralFriction=1.0, physicsClientId=c)
-            self.terrain_ids.append(tid)
+            p.removeBody(tid, physicsClientId=self.client)
+        for tid in self._ray_terrain_ids:
+            p.removeBody(tid, physicsClientId=self.ray_client)
+        self.terrain_ids = _build_terrain(course, self.client, visual=True)
+        self._ray_terrain_ids = _build_terrain(course, self.ray_client, visual=False)
         self.course = course
 
     def apply_dynamics(self, dyn: DynamicsSample) -> None:
@@ -212,9 +202,9 @@ class TrackedRobotSim:
         for j, q in zip(self.flipper_joints, flipper_angles):
             p.resetJointState(rid, j, float(q), 0.0, physicsClientId=c)
         self.traction.reset()
-        self._track_cmd[:] = 0.0
-        self._track_vel[:] = 0.0
-        self._track_pos[:] = 0.0
+        self._track_cmd[:] = [0.0, 0.0]
+        self._track_vel[:] = [0.0, 0.0]
+        self._track_pos[:] = [0.0, 0.0]
         self._prev_lin_vel = self._lin_vel = (0.0, 0.0, 0.0)
         self.time = 0.0
         self._torque_limit = -1.0  # dynamics may have changed: recompute the motor force
@@ -223,7 +213,7 @@ class TrackedRobotSim:
         for _ in range(int(0.3 / self.dt)):
             self.step()
         self.time = 0.0
-        self._track_pos[:] = 0.0
+        self._track_pos[:] = [0.0, 0.0]
 
     # -- commands (what the drives receive) ---------------------------------
     def set_flipper_setpoints(self, position, velocity, torque_limit) -> None:
@@ -253,8 +243,8 @@ class TrackedRobotSim:
     def set_track_speeds(self, left: float, right: float) -> None:
         """Belt speed commands (cyclic synchronous velocity), clipped to the robot's limit."""
         v = self.robot.track.max_speed
-        self._track_cmd[0] = min(max(left, -v), v)
-        self._track_cmd[1] = min(max(right, -v), v)
+        self._track_cmd[0] = min(max(float(left), -v), v)
+        self._track_cmd[1] = min(max(float(right), -v), v)
 
     # -- stepping -----------------------------------------------------------
     def step(self) -> None:
@@ -291,8 +281,8 @@ class TrackedRobotSim:
             flipper_position=np.array([s[0] for s in js]),
             flipper_velocity=np.array([s[1] for s in js]),
             flipper_torque=np.array([s[3] for s in js]),
-            track_velocity=self._track_vel.copy(),
-            track_position=self._track_pos.copy(),
+            track_velocity=np.array(self._track_vel),
+            track_position=np.array(self._track_pos),
         )
 
     def base_frame_position(self) -> np.ndarray:
@@ -315,7 +305,7 @@ class TrackedRobotSim:
         n = len(xy_world)
         frm = np.column_stack([xy_world, np.full(n, z_from)])
         to = np.column_stack([xy_world, np.full(n, z_to)])
-        hits = p.rayTestBatch(frm.tolist(), to.tolist(), collisionFilterMask=TERRAIN_GROUP, physicsClientId=self.client)
+        hits = p.rayTestBatch(frm.tolist(), to.tolist(), collisionFilterMask=TERRAIN_GROUP, physicsClientId=self.ray_client)
         out = np.full(n, np.nan)
         for i, h in enumerate(hits):
             if h[0] >= 0:
@@ -335,9 +325,36 @@ class TrackedRobotSim:
 
     def close(self) -> None:
         if self.client >= 0:
-            try:
-                p.disconnect(physicsClientId=self.client)
-            except p.error:
-                pass
-            self.client = -1
+            for client in (self.client, self.ray_client):
+                try:
+                    p.disconnect(physicsClientId=client)
+                except p.error:
+                    pass
+            self.client = self.ray_client = -1
             shutil.rmtree(self._urdf_dir, ignore_errors=True)
+
+
+def _build_terrain(course: Course, client: int, visual: bool) -> list[int]:
+    """The course as static bodies of compound box shapes in ``client``; their ids.
+
+    pybullet builds at most 16 children into one compound shape (and silently
+    drops the rest), so a course is split into bodies of up to 16 boxes.
+    """
+    ids = []
+    for k in range(0, len(course.boxes), _MAX_COMPOUND):
+        boxes = course.boxes[k : k + _MAX_COMPOUND]
+        kw = dict(shapeTypes=[p.GEOM_BOX] * len(boxes), halfExtents=[b.half_extents for b in boxes])
+        pos = [b.centre for b in boxes]
+        orn = [p.getQuaternionFromEuler((0.0, b.pitch, 0.0)) for b in boxes]
+        col = p.createCollisionShapeArray(collisionFramePositions=pos, collisionFrameOrientations=orn, physicsClientId=client, **kw)
+        vis = -1
+        if visual:
+            vis = p.createVisualShapeArray(visualFramePositions=pos, visualFrameOrientations=orn, physicsClientId=client, **kw)
+        tid = p.createMultiBody(0, col, vis, [0, 0, 0], physicsClientId=client)
+        if visual:
+            p.changeVisualShape(tid, -1, rgbaColor=[0.62, 0.60, 0.55, 1.0], physicsClientId=client)
+        p.setCollisionFilterGroupMask(tid, -1, TERRAIN_GROUP, ROBOT_GROUP | TERRAIN_GROUP, physicsClientId=client)
+        # Engine friction is the product of both bodies'; the robot body's value carries it.
+        p.changeDynamics(tid, -1, lateralFriction=1.0, physicsClientId=client)
+        ids.append(tid)
+    return ids

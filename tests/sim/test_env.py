@@ -187,3 +187,30 @@ def test_success_flag_is_in_every_step_info_for_monitor_on_truncation():
         assert info["episode"]["is_success"] is False
     finally:
         env.close()
+
+
+def test_heightmap_rays_in_the_terrain_only_client_match_the_physics_world():
+    # The rays are cast in a copy of the course without the robot (cheaper); on every
+    # course the heights must equal those cast in the physics client itself.
+    import pybullet as p
+
+    from flipperctl.sim.world import TERRAIN_GROUP
+
+    env = FlipperEnv(terrain="mixed")
+    try:
+        for seed in (0, 1, 2):
+            env.reset(seed=seed)
+            for _ in range(30):
+                env.step(np.zeros(5, dtype=np.float32))
+            w = env.world
+            origin = w.base_frame_position()
+            xy = env.sensors._grid + origin[:2]
+            fast = w.raycast_heights(xy, origin[2] + 3.0, origin[2] - 3.0)
+            frm = [[x, y, origin[2] + 3.0] for x, y in xy]
+            to = [[x, y, origin[2] - 3.0] for x, y in xy]
+            hits = p.rayTestBatch(frm, to, collisionFilterMask=TERRAIN_GROUP, physicsClientId=w.client)
+            ref = np.array([h[3][2] if h[0] >= 0 else np.nan for h in hits])
+            np.testing.assert_array_equal(fast, ref)
+            assert np.isfinite(ref).mean() > 0.9
+    finally:
+        env.close()
