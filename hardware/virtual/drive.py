@@ -6,7 +6,8 @@ SYNC; TPDOs sampled from the plant on SYNC; heartbeat producer and consumer;
 EMCY and FAULT on
 
 * a command outside the drive's limits: a CSP target outside the software
-  position limits 0x607D or jumping faster than the max profile velocity 0x607F,
+  position limits 0x607D or moving faster than the max profile velocity 0x607F
+  since the last target received (a lost RPDO is not a jump),
   a CSV target above the max motor speed 0x6080 (EMCY 0x8612);
 * enabling operation in a mode the drive does not support (EMCY 0x6320);
 * the controller's heartbeat lost (consumer 0x1016; EMCY 0x8130; reaction per
@@ -93,6 +94,10 @@ class VirtualDrive(VirtualNode):
         self._demand_pos: float | None = None  # SI set-point handed to the plant
         self._demand_vel = 0.0
         self._last_target: int | None = None
+        # SYNC cycles since the last CSP target arrived: a lost RPDO leaves the drive
+        # holding the old target, and the next one may then cover two cycles' motion.
+        self._cycles_since_target = 1
+        self._target_new = False
         self._brake_pos: float | None = None
         self._consumer_last: float | None = None
         self._consumer_lost = False
@@ -137,6 +142,7 @@ class VirtualDrive(VirtualNode):
             self._controlword(value)
         elif index == p.TARGET_POSITION:
             self.target_position = value
+            self._target_new = True
         elif index == p.TARGET_VELOCITY:
             self.target_velocity = value
         elif index == p.MAX_TORQUE:
@@ -229,6 +235,7 @@ class VirtualDrive(VirtualNode):
         self._demand_pos = self.position
         self._demand_vel = 0.0
         self._last_target = None
+        self._cycles_since_target = 1
         self._set_state(p.OPERATION_ENABLED)
 
     def _quick_stop(self) -> None:
@@ -323,9 +330,16 @@ class VirtualDrive(VirtualNode):
         # The first target after enabling is measured against the actual position, which
         # carries encoder noise: it may lie anywhere inside the following-error window.
         slack = 2 if self._last_target is not None else u.to_counts(ENABLE_WINDOW)
-        if vmax != 0xFFFFFFFF and abs(target - previous) > 1.5 * vmax * dt + slack:
-            self.fault(p.EMCY_REFERENCE_LIMIT, f"target position jumps {target - previous} counts in one cycle")
-            return
+        if not self._target_new and self._last_target is not None:
+            self._cycles_since_target += 1  # no set-point this cycle: hold the last one
+        else:
+            # The speed limit applies to the motion since the last target received.
+            cycles = self._cycles_since_target
+            if vmax != 0xFFFFFFFF and abs(target - previous) > 1.5 * vmax * dt * cycles + slack:
+                self.fault(p.EMCY_REFERENCE_LIMIT, f"target position jumps {target - previous} counts in {cycles} cycle(s)")
+                return
+            self._cycles_since_target = 1
+        self._target_new = False
         self._last_target = target
         pos = u.from_counts(target)
         self._demand_vel = (pos - self._demand_pos) / dt if self._demand_pos is not None else 0.0

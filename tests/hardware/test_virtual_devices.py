@@ -107,6 +107,37 @@ def test_position_jump_faults(master, robot):
     assert robot.drive("front_left").faults[-1][0] == p.EMCY_REFERENCE_LIMIT
 
 
+def test_a_lost_setpoint_is_not_a_jump_but_the_same_step_in_one_cycle_is(master, robot):
+    # 0.9x the speed limit per cycle; after a cycle without an RPDO (lost on the bus)
+    # the next target covers two cycles' motion: within the limit over the time since
+    # the last target, so no fault. The same step in one cycle is 1.8x: a fault.
+    net, nodes = master
+    n = nodes[1]
+    vmax = round(DEFAULT_ROBOT.flipper.max_velocity * 65536 / 6.283185307)
+    n.sdo[p.MAX_PROFILE_VELOCITY].raw = vmax
+    _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
+    step = 9 * vmax // 1000  # counts per 10 ms cycle at 0.9x
+    target = n.tpdo_values[p.POSITION_ACTUAL]
+
+    def send(t: int) -> None:
+        n.rpdo_pointers[p.TARGET_POSITION].raw = t
+        n.rpdo[1].transmit()
+        _sync(net)
+
+    for _ in range(3):
+        target += step
+        send(target)
+    _sync(net)  # this cycle's RPDO was lost
+    target += 2 * step
+    send(target)
+    d = robot.drive("front_left")
+    assert d.state == p.OPERATION_ENABLED, d.faults
+    target += 2 * step
+    send(target)
+    _sync(net)
+    assert d.state == p.FAULT and d.faults[-1][0] == p.EMCY_REFERENCE_LIMIT
+
+
 def test_track_overspeed_faults_and_fault_reset_needs_rising_edge(master, robot):
     net, nodes = master
     n = nodes[5]
