@@ -108,8 +108,12 @@ def run_over_can(
             rearmed = 0
             arm_refusals: list[str] = []
             rearm_deadline: float | None = None
+            stopped_once = False
             while not st["done"] and cycles < limit:
-                if ctl.supervisor.stopped:
+                stopped_once = stopped_once or ctl.supervisor.stopped
+                # After a stop the robot is stopped, or disarmed once reset_faults has
+                # cleared the latch and arm() was refused: either way not armed.
+                if stopped_once and not ctl.supervisor.armed:
                     if not rearm or rearmed:
                         break
                     cleared = relay is None or (relay.spec.stop is not None and not relay.active() and time.monotonic() - relay._t0 > relay.spec.stop)
@@ -128,6 +132,13 @@ def run_over_can(
                             rearm_deadline = time.monotonic() + REARM_PATIENCE
                         if time.monotonic() > rearm_deadline:
                             break
+                        for _ in range(10):  # 0.1 s of cycles before the next try
+                            if sched is not None:
+                                sched.wait()
+                            ctl.step()
+                            if sched is not None:
+                                sched.advance()
+                            cycles += 1
                         continue
                     rearmed += 1
                 if sched is not None:

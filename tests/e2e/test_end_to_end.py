@@ -84,3 +84,27 @@ def test_log_check_notices_a_missing_frame(tmp_path):
             w(m)
     ok, logged, seen = log_check(path, msgs)
     assert not ok and logged == 4 and seen == 5
+
+
+def test_operator_retries_a_refused_re_arm_and_the_robot_reaches_the_goal(monkeypatch):
+    # After the fault clears, the first re-arm is refused (as when a node's next
+    # heartbeat is still due): reset_faults has left the supervisor DISARMED, not
+    # stopped, and the operator must keep trying. This once ended the run unarmed.
+    from flipperctl.hardware import ArmingError, FlipperController
+    from flipperctl.tools.fault_matrix import scenarios
+
+    calls = {"n": 0}
+    arm = FlipperController.arm
+
+    def refuse_first_re_arm(self):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise ArmingError(["test: refused once"])
+        return arm(self)
+
+    monkeypatch.setattr(FlipperController, "arm", refuse_first_re_arm)
+    sc = next(s for s in scenarios() if s.expect == "recover")
+    r = run_scenario(sc, "baseline")
+    assert r["arm_refusals"] == ["cannot arm: test: refused once"]
+    assert r["checks"]["re-armed after the fault cleared"] and r["checks"]["reached the goal"], r["checks"]
+    assert r["passed"], r["checks"]
