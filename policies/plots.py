@@ -12,11 +12,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def plot_learning_curve(evaluations: Path | list, out: Path, title: str = "") -> Path:
+def plot_learning_curve(evaluations: Path | list, out: Path, title: str = "", baseline_success: float | None = None) -> Path:
+    """Held-out success and return over training; ``baseline_success`` (0-1), the
+    baseline controller's on the same held-out seeds, is drawn as a reference line."""
     recs = json.loads(Path(evaluations).read_text()) if not isinstance(evaluations, list) else evaluations
     t = [r["timesteps"] for r in recs]
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
-    ax[0].plot(t, [100 * r["success_rate"] for r in recs], "o-")
+    ax[0].plot(t, [100 * r["success_rate"] for r in recs], "o-", label="policy")
+    if baseline_success is not None:
+        ax[0].axhline(100 * baseline_success, color="0.4", ls="--", label=f"baseline controller ({100 * baseline_success:.0f}%)")
+        ax[0].legend(loc="lower right", fontsize=8)
     ax[0].set_xlabel("timesteps")
     ax[0].set_ylabel("success on held-out seeds (%)")
     ax[0].set_ylim(-2, 102)

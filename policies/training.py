@@ -41,6 +41,8 @@ class TrainConfig:
     algo: str
     env: str = "Flipper-Mixed-v0"
     reward: str = "dense"
+    # Weights that override the preset's (policies.rewards.RewardConfig.weights).
+    reward_weights: dict[str, float] = field(default_factory=dict)
     n_envs: int = 2
     vec_env: str = "subproc"  # or "dummy" (one process)
     normalize_obs: bool = True
@@ -150,7 +152,7 @@ def train(
     algo_cls = {"a2c": A2C, "td3": TD3}[config.algo]
     hp = {k: _schedule(v) for k, v in config.hyperparams.items()}
     gamma = float(hp.get("gamma", 0.99))
-    reward_cfg = RewardConfig(preset=reward_name, gamma=gamma)
+    reward_cfg = RewardConfig(preset=reward_name, weights=dict(config.reward_weights), gamma=gamma)
     reward_cfg.resolved()  # validate early
 
     set_random_seed(seed)

@@ -41,6 +41,24 @@ def choose(run: Path, which: str) -> tuple[Path, Path | None, int | None]:
     return ck / f"model_{step}_steps.zip", ck / f"vecnormalize_{step}_steps.pkl", step
 
 
+def baseline_on_held_out(meta: dict) -> float:
+    """The baseline controller's success on the run's held-out evaluation seeds."""
+    import gymnasium as gym
+    import numpy as np
+
+    import flipperctl.sim  # noqa: F401  (registers the ids)
+
+    from ..policies.evaluation import resolve_policy, run_episode
+
+    cfg = meta["config"]
+    env = gym.make(meta["env"], **(cfg.get("env_kwargs") or {}))
+    try:
+        policy = resolve_policy("baseline", env)
+        return float(np.mean([run_episode(env, policy, cfg["eval_seed"] + i)["success"] for i in range(cfg["eval_episodes"])]))
+    finally:
+        env.close()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", required=True)
@@ -63,7 +81,10 @@ def main(argv: list[str] | None = None) -> int:
     src = Path(config) if Path(config).exists() else CONFIG_DIR / f"{config}.toml"
     shutil.copy(src, out / "config.toml")
     shutil.copy(run / "evaluations.json", out / "evaluations.json")
-    plot_learning_curve(run / "evaluations.json", out / "learning_curve.png",
+    base = baseline_on_held_out(meta)
+    meta["baseline_held_out_success"] = base
+    (out / "training.json").write_text(json.dumps(meta, indent=1, default=str))
+    plot_learning_curve(run / "evaluations.json", out / "learning_curve.png", baseline_success=base,
                         title=f"{meta['algo'].upper()} {meta['env']} ({meta['reward']}, seed {meta['seed']}), shipped at {meta['shipped_checkpoint']}")
     evals = {}
     if args.evals:
@@ -87,7 +108,9 @@ def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | Non
         f"on {meta.get('machine')}.",
         "",
         f"Shipped checkpoint: {step if step is not None else 'the final model'} "
-        "(the one with the highest held-out success during training, seeds 10000+; the evaluation suites use 20000+).",
+        "(the one with the highest held-out success during training, seeds 10000+; the evaluation suites use 20000+)."
+        + (f" The baseline controller reaches {100 * meta['baseline_held_out_success']:.0f}% on the same held-out seeds "
+           "(the dashed line in learning_curve.png)." if meta.get("baseline_held_out_success") is not None else ""),
         "",
         "Reproduce (same machine and versions; see training.json for them). The run stops at the config's wall-time "
         "limit (max_minutes), so how far it gets depends on the machine's load; the shipped checkpoint is at a fixed "
