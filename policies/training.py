@@ -83,6 +83,7 @@ class TrainConfig:
             raise ValueError(f"vec_env must be 'subproc' or 'dummy'; got {self.vec_env!r}")
         if self.n_envs < 1:
             raise ValueError(f"n_envs must be >= 1; got {self.n_envs}")
+        RewardConfig(preset=self.reward, weights=dict(self.reward_weights)).resolved()  # names the bad term
 
 
 def _schedule(value: Any) -> Any:

@@ -88,6 +88,19 @@ def test_bad_train_config_is_rejected(tmp_path):
     p.write_text('algo = "td3"\nlearning_rate = 3\n')
     with pytest.raises(ValueError, match="unknown keys"):
         TrainConfig.load(p)
+    p.write_text('algo = "td3"\nreward_weights = { pitch = 0.0 }\n')
+    with pytest.raises(ValueError, match="unknown reward term 'pitch'"):
+        TrainConfig.load(p)
+
+
+def test_reward_weights_in_the_config_reach_the_training_reward(tmp_path):
+    cfg_path = tmp_path / "tiny.toml"
+    cfg_path.write_text(TINY.replace('reward = "dense"', 'reward = "dense"\nreward_weights = { pitch_roll = 0.0, stuck = -7.0 }'))
+    train(TrainConfig.load(cfg_path), tmp_path / "run", seed=0, timesteps=150, progress_bar=False)
+    import json
+
+    weights = json.loads((tmp_path / "run" / "run.json").read_text())["reward_weights"]
+    assert "pitch_roll" not in weights and weights["stuck"] == -7.0 and weights["progress"] == 10.0
 
 
 @pytest.mark.parametrize("algo", ["td3", "a2c"])
