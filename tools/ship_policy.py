@@ -32,10 +32,14 @@ def choose(run: Path, which: str) -> tuple[Path, Path | None, int | None]:
     if which == "best":
         evals = json.loads((run / "evaluations.json").read_text())
         steps = {int(p.stem.split("_")[1]) for p in ck.glob("model_*_steps.zip")}
-        scored = [(e["success_rate"], e["mean_progress"], e["timesteps"]) for e in evals if e["timesteps"] in steps]
+        # The final model competes too: the last evaluation is of it when the run ended there.
+        final = json.loads((run / "run.json").read_text()).get("timesteps") if (run / "final_model.zip").exists() else None
+        scored = [(e["success_rate"], e["mean_progress"], e["timesteps"]) for e in evals if e["timesteps"] in steps or e["timesteps"] == final]
         if not scored:
             raise SystemExit(f"no checkpoint of {run} has an evaluation")
         step = max(scored)[2]
+        if step == final and step not in steps:
+            return run / "final_model.zip", run / "final_vecnormalize.pkl", step
     else:
         step = int(which)
     return ck / f"model_{step}_steps.zip", ck / f"vecnormalize_{step}_steps.pkl", step

@@ -98,6 +98,7 @@ class VirtualDrive(VirtualNode):
         # holding the old target, and the next one may then cover two cycles' motion.
         self._cycles_since_target = 1
         self._target_new = False
+        self._target_time: float | None = None
         self._brake_pos: float | None = None
         self._consumer_last: float | None = None
         self._consumer_lost = False
@@ -236,6 +237,7 @@ class VirtualDrive(VirtualNode):
         self._demand_vel = 0.0
         self._last_target = None
         self._cycles_since_target = 1
+        self._target_time = None
         self._set_state(p.OPERATION_ENABLED)
 
     def _quick_stop(self) -> None:
@@ -333,8 +335,13 @@ class VirtualDrive(VirtualNode):
         if not self._target_new and self._last_target is not None:
             self._cycles_since_target += 1  # no set-point this cycle: hold the last one
         else:
-            # The speed limit applies to the motion since the last target received.
+            # The speed limit applies to the motion since the last target received;
+            # SYNCs can be lost too, so the drive's clock also counts the cycles.
+            now = time.monotonic()
             cycles = self._cycles_since_target
+            if self._target_time is not None:
+                cycles = max(cycles, round((now - self._target_time) / dt))
+            self._target_time = now
             if vmax != 0xFFFFFFFF and abs(target - previous) > 1.5 * vmax * dt * cycles + slack:
                 self.fault(p.EMCY_REFERENCE_LIMIT, f"target position jumps {target - previous} counts in {cycles} cycle(s)")
                 return
