@@ -109,6 +109,14 @@ def run_over_can(
             arm_refusals: list[str] = []
             rearm_deadline: float | None = None
             stopped_once = False
+
+            def paced_step() -> None:  # one controller cycle, on the real-time schedule if any
+                if sched is not None:
+                    sched.wait()
+                ctl.step()
+                if sched is not None:
+                    sched.advance()
+
             while not st["done"] and cycles < limit:
                 stopped_once = stopped_once or ctl.supervisor.stopped
                 # After a stop the robot is stopped, or disarmed once reset_faults has
@@ -133,19 +141,11 @@ def run_over_can(
                         if time.monotonic() > rearm_deadline:
                             break
                         for _ in range(10):  # 0.1 s of cycles before the next try
-                            if sched is not None:
-                                sched.wait()
-                            ctl.step()
-                            if sched is not None:
-                                sched.advance()
+                            paced_step()
                             cycles += 1
                         continue
                     rearmed += 1
-                if sched is not None:
-                    sched.wait()
-                ctl.step()
-                if sched is not None:
-                    sched.advance()
+                paced_step()
                 cycles += 1
                 st = plant.status()
                 flipper_min = np.minimum(flipper_min, st["flipper_position"])

@@ -78,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     meta = json.loads((run / "run.json").read_text())
     meta["shipped_checkpoint"] = step if step is not None else "final"
+    meta["baseline_held_out_success"] = baseline_on_held_out(meta)
     (out / "training.json").write_text(json.dumps(meta, indent=1, default=str))
     export_model(model, out, vn if vn and vn.exists() else None, out / "training.json")
     cmd = meta.get("command") or []
@@ -85,10 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     src = Path(config) if Path(config).exists() else CONFIG_DIR / f"{config}.toml"
     shutil.copy(src, out / "config.toml")
     shutil.copy(run / "evaluations.json", out / "evaluations.json")
-    base = baseline_on_held_out(meta)
-    meta["baseline_held_out_success"] = base
-    (out / "training.json").write_text(json.dumps(meta, indent=1, default=str))
-    plot_learning_curve(run / "evaluations.json", out / "learning_curve.png", baseline_success=base,
+    plot_learning_curve(run / "evaluations.json", out / "learning_curve.png", baseline_success=meta["baseline_held_out_success"],
                         title=f"{meta['algo'].upper()} {meta['env']} ({meta['reward']}, seed {meta['seed']}), shipped at {meta['shipped_checkpoint']}")
     evals = {}
     if args.evals:

@@ -57,6 +57,11 @@ def _enable(net, node, mode: int) -> None:
     _sync(net, 2)
 
 
+def _flipper_vmax_counts() -> int:
+    """The flipper speed limit in encoder counts per second (65536 counts per turn)."""
+    return round(DEFAULT_ROBOT.flipper.max_velocity * 65536 / 6.283185307)
+
+
 def test_identity_and_sdo_aborts(master, robot):
     net, nodes = master
     n = nodes[1]
@@ -96,7 +101,7 @@ def test_target_outside_position_limits_faults_with_emcy(master, robot):
 def test_position_jump_faults(master, robot):
     net, nodes = master
     n = nodes[1]
-    vmax = round(DEFAULT_ROBOT.flipper.max_velocity * 65536 / 6.283185307)
+    vmax = _flipper_vmax_counts()
     n.sdo[p.MAX_PROFILE_VELOCITY].raw = vmax
     _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
     here = n.tpdo_values[p.POSITION_ACTUAL]
@@ -113,7 +118,7 @@ def test_a_lost_setpoint_is_not_a_jump_but_the_same_step_in_one_cycle_is(master,
     # the last target, so no fault. The same step in one cycle is 1.8x: a fault.
     net, nodes = master
     n = nodes[1]
-    vmax = round(DEFAULT_ROBOT.flipper.max_velocity * 65536 / 6.283185307)
+    vmax = _flipper_vmax_counts()
     n.sdo[p.MAX_PROFILE_VELOCITY].raw = vmax
     _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
     step = 9 * vmax // 1000  # counts per 10 ms cycle at 0.9x
