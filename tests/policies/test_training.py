@@ -9,7 +9,7 @@ import time
 import pytest
 import torch
 
-from flipperctl.policies.training import TrainConfig, train
+from flipperctl.policies.training import CONFIG_DIR, TrainConfig, train
 
 TINY = """
 algo = "td3"
@@ -91,6 +91,12 @@ def test_bad_train_config_is_rejected(tmp_path):
     p.write_text('algo = "td3"\nreward_weights = { pitch = 0.0 }\n')
     with pytest.raises(ValueError, match="unknown reward term 'pitch'"):
         TrainConfig.load(p)
+
+
+@pytest.mark.parametrize("name", sorted(path.stem for path in CONFIG_DIR.glob("*.toml")))
+def test_every_versioned_config_loads(name):
+    cfg = TrainConfig.load(name)  # by name, as `flipper train --config NAME` does
+    assert cfg.algo in ("a2c", "td3") and cfg.hyperparams
 
 
 def test_reward_weights_in_the_config_reach_the_training_reward(tmp_path):
