@@ -10,6 +10,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
 from .evaluation import run_episode
@@ -155,3 +156,42 @@ class TimeLimitCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         return time.time() - self._t0 < self.seconds
+
+
+class ActorWarmupCallback(BaseCallback):
+    """Trains only the critic for the first ``steps`` environment steps (A2C).
+
+    A residual policy starts as the baseline controller, but its critic starts
+    random: the first advantages are noise, and RMSprop turns even a small noisy
+    gradient into a full-size step, so the actor drifts away from the baseline
+    before the critic can tell it anything (a2c_residual_zero fell from the
+    baseline's 67% to 37% held-out success in 75k steps). Residual policy
+    learning burns the critic in first (Silver et al., 2018); here the actor's
+    parameters take no gradient until ``steps``.
+    """
+
+    def __init__(self, steps: int) -> None:
+        super().__init__()
+        self.steps = steps
+        self.frozen = False
+
+    def _actor_parameters(self) -> list:
+        policy = self.model.policy
+        params = list(policy.action_net.parameters()) + list(policy.mlp_extractor.policy_net.parameters())
+        if isinstance(getattr(policy, "log_std", None), torch.nn.Parameter):
+            params.append(policy.log_std)
+        return params
+
+    def _set_frozen(self, frozen: bool) -> None:
+        for param in self._actor_parameters():
+            param.requires_grad_(not frozen)
+        self.frozen = frozen
+
+    def _on_training_start(self) -> None:
+        if self.model.num_timesteps < self.steps:  # a resumed run past the warm-up trains both
+            self._set_frozen(True)
+
+    def _on_step(self) -> bool:
+        if self.frozen and self.num_timesteps >= self.steps:
+            self._set_frozen(False)
+        return True

@@ -53,6 +53,8 @@ class TrainConfig:
     # Zero the policy's output layer at the start, so a residual policy begins as
     # exactly the baseline controller and exploration noise is the only deviation.
     zero_init_output: bool = False
+    # A2C: train only the critic for this many steps first (callbacks.ActorWarmupCallback).
+    actor_warmup_steps: int = 0
     eval_every: int = 25_000
     eval_episodes: int = 10
     eval_seed: int = 10_000  # held-out: training episodes are seeded from the run seed
@@ -81,6 +83,10 @@ class TrainConfig:
             raise ValueError(f"algo must be one of {', '.join(ALGOS)}; got {self.algo!r}")
         if self.vec_env not in ("subproc", "dummy"):
             raise ValueError(f"vec_env must be 'subproc' or 'dummy'; got {self.vec_env!r}")
+        if self.actor_warmup_steps and self.algo != "a2c":
+            raise ValueError(f"actor_warmup_steps is for algo 'a2c' (TD3 has policy_delay); got algo {self.algo!r}")
+        if self.actor_warmup_steps < 0:
+            raise ValueError(f"actor_warmup_steps must be >= 0; got {self.actor_warmup_steps}")
         if self.n_envs < 1:
             raise ValueError(f"n_envs must be >= 1; got {self.n_envs}")
         RewardConfig(preset=self.reward, weights=dict(self.reward_weights)).resolved()  # names the bad term
@@ -142,7 +148,7 @@ def train(
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
-    from .callbacks import HeldOutEvalCallback, RewardTermLogger, TimeLimitCallback, VecCheckpointCallback
+    from .callbacks import ActorWarmupCallback, HeldOutEvalCallback, RewardTermLogger, TimeLimitCallback, VecCheckpointCallback
 
     torch.set_num_threads(1)  # two cores: env workers and the learner share them
     config.validate()
@@ -207,6 +213,8 @@ def train(
         HeldOutEvalCallback(env_id, config.env_kwargs, config.eval_every, config.eval_episodes, config.eval_seed, out / "evaluations.json", config.residual_scale),
         RewardTermLogger(),
     ]
+    if config.actor_warmup_steps:
+        callbacks.append(ActorWarmupCallback(config.actor_warmup_steps))
     if config.max_minutes:
         callbacks.append(TimeLimitCallback(config.max_minutes * 60.0))
     t0 = time.time()

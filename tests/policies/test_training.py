@@ -132,3 +132,39 @@ def test_zero_init_output_makes_a_residual_policy_start_as_the_baseline(algo):
                 assert torch.equal(a, b)
     finally:
         env.close()
+
+
+def test_actor_warmup_trains_only_the_critic_until_its_step():
+    import gymnasium as gym
+    from stable_baselines3 import A2C
+
+    import flipperctl.sim  # noqa: F401  (registers the ids)
+    from flipperctl.policies.callbacks import ActorWarmupCallback
+    from flipperctl.policies.training import zero_output_layer
+
+    env = gym.make("Flipper-Flat-v0")
+    try:
+        model = A2C("MlpPolicy", env, seed=0, device="cpu", n_steps=8, use_sde=True, policy_kwargs={"net_arch": [16, 16]})
+        zero_output_layer(model)
+        policy = model.policy
+        actor = lambda: [t.detach().clone() for t in [*policy.action_net.parameters(), *policy.mlp_extractor.policy_net.parameters(), policy.log_std]]
+        critic = lambda: [t.detach().clone() for t in [*policy.value_net.parameters(), *policy.mlp_extractor.value_net.parameters()]]
+        actor0, critic0 = actor(), critic()
+        model.learn(40, callback=ActorWarmupCallback(1000))
+        assert all(torch.equal(a, b) for a, b in zip(actor(), actor0))
+        assert not all(torch.equal(a, b) for a, b in zip(critic(), critic0))
+
+        warmup = ActorWarmupCallback(56)  # the continued run passes step 56 halfway
+        model.learn(40, callback=warmup, reset_num_timesteps=False)
+        assert not warmup.frozen
+        assert not all(torch.equal(a, b) for a, b in zip(actor(), actor0))
+        assert all(t.requires_grad for t in policy.parameters())
+    finally:
+        env.close()
+
+
+def test_actor_warmup_is_refused_for_td3(tmp_path):
+    path = tmp_path / "warm.toml"
+    path.write_text(TINY.replace('reward = "dense"', 'reward = "dense"\nactor_warmup_steps = 100'))
+    with pytest.raises(ValueError, match="actor_warmup_steps is for algo 'a2c'"):
+        TrainConfig.load(path)
