@@ -100,7 +100,8 @@ def _eval(args) -> int:
 def _add_export(sub) -> None:
     p = sub.add_parser("export", help="export a trained model to safe weights + metadata", description="Writes policy.safetensors and policy.json; the robot loads only these.")
     p.add_argument("--run", default=None, help="a training run folder (uses final_model.zip, final_vecnormalize.pkl, run.json)")
-    p.add_argument("--model", default=None, help="a stable-baselines3 zip (instead of --run)")
+    p.add_argument("--checkpoint", type=int, default=None, metavar="STEPS", help="with --run: export checkpoints/model_STEPS_steps.zip instead of the final model")
+    p.add_argument("--model", default=None, help="a stable-baselines3 zip (instead of --run); a run.json beside it or one folder up is used")
     p.add_argument("--vecnormalize", default=None, help="the run's VecNormalize statistics (with --model)")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=_export)
@@ -111,10 +112,25 @@ def _export(args) -> int:
 
     if args.run:
         run = Path(args.run)
-        vn = run / "final_vecnormalize.pkl"
-        out = export_model(run / "final_model.zip", args.out, vn if vn.exists() else None, run / "run.json")
+        if args.checkpoint is None:
+            model, vn = run / "final_model.zip", run / "final_vecnormalize.pkl"
+        else:
+            model = run / "checkpoints" / f"model_{args.checkpoint}_steps.zip"
+            vn = run / "checkpoints" / f"vecnormalize_{args.checkpoint}_steps.pkl"
+        if not model.exists():
+            steps = sorted(int(f.stem.split("_")[1]) for f in (run / "checkpoints").glob("model_*_steps.zip"))
+            raise SystemExit(f"error: no {model}; checkpoints in {run}: {steps or 'none'}")
+        out = export_model(model, args.out, vn if vn.exists() else None, run / "run.json")
     elif args.model:
-        out = export_model(args.model, args.out, args.vecnormalize)
+        if args.checkpoint is not None:
+            raise SystemExit("error: --checkpoint goes with --run")
+        # The run's settings (residual scale, algo, training config) are in its
+        # run.json: without it a residual policy would export as a plain one.
+        model = Path(args.model)
+        run_json = next((d / "run.json" for d in (model.parent, model.parent.parent) if (d / "run.json").exists()), None)
+        if run_json is None:
+            print(f"note: no run.json beside {model} or one folder up: exported without the training config (no residual)")
+        out = export_model(model, args.out, args.vecnormalize, run_json)
     else:
         raise SystemExit("error: give --run or --model")
     print(f"exported to {out}")

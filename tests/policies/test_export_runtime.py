@@ -126,3 +126,28 @@ def test_residual_policy_exports_baseline_plus_scaled_network(trained, tmp_path)
         net, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
         np.testing.assert_allclose(policy(obs), combine(base(obs), net, 0.5), atol=1e-5)
     assert policy.residual_scale == 0.5
+
+
+def test_cli_export_of_a_checkpoint_keeps_the_runs_residual_scale(trained, tmp_path):
+    """`flipper export` of a checkpoint, by --run --checkpoint or by --model inside a
+    run's checkpoints/ folder, takes the run's run.json (a residual policy exported
+    without it would run as a plain one)."""
+    import shutil
+
+    from flipperctl.tools.cli import main
+
+    _, _, root = trained["td3"]
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    shutil.copy(root / "td3.zip", run / "checkpoints" / "model_200_steps.zip")
+    shutil.copy(root / "td3_vn.pkl", run / "checkpoints" / "vecnormalize_200_steps.pkl")
+    (run / "run.json").write_text(json.dumps({"algo": "td3", "config": {"residual_scale": 0.4}}))
+
+    assert main(["export", "--run", str(run), "--checkpoint", "200", "--out", str(tmp_path / "a")]) == 0
+    model = run / "checkpoints" / "model_200_steps.zip"
+    assert main(["export", "--model", str(model), "--vecnormalize", str(run / "checkpoints" / "vecnormalize_200_steps.pkl"), "--out", str(tmp_path / "b")]) == 0
+    for folder in ("a", "b"):
+        meta = json.loads((tmp_path / folder / "policy.json").read_text())
+        assert meta["residual_scale"] == 0.4 and meta["observation_normalization"] is not None
+    with pytest.raises(SystemExit, match=r"checkpoints in .*: \[200\]"):
+        main(["export", "--run", str(run), "--checkpoint", "300", "--out", str(tmp_path / "c")])
