@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..policies.evaluation import load_suite, make_eval_env, resolve_policy, run_episode
+from ..policies.runtime import SHIPPED
 from .e2e import run_over_can
 
 
@@ -117,6 +118,8 @@ def section(results: list[dict], machine: str, argv: str) -> str:
              "The over-CAN run has the same course, dynamics and start but its own sensor-noise stream, so as a control the "
              "simulator also drives each seed a second time with another noise stream (`noise_seed`): the seeds whose outcome "
              "flips on noise alone.", "",
+             *[f"Policy `{name}`: policies/shipped/{SHIPPED[name]} (its README says how it was trained).\n"
+               for name in dict.fromkeys(r["policy"] for r in results) if name in SHIPPED],
              "| plant | policy | seeds | simulator only | over CAN | difference | seeds that disagree | simulator, other noise | seeds that flip on noise alone |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in results:

@@ -111,3 +111,16 @@ def test_operator_retries_a_refused_re_arm(monkeypatch):
     # second time after this artificial, instant refusal: the matrix checks the goal.
     assert r["checks"]["re-armed after the fault cleared"], r["checks"]
     assert r["checks"]["safe stop"] and r["checks"]["flippers within soft limits"], r["checks"]
+
+
+def test_agreement_section_names_the_shipped_policy_it_measured():
+    from flipperctl.tools.agreement import section
+
+    def result(suite, policy):
+        return {"suite": suite, "policy": policy, "seeds": 2, "sim_success_rate": 0.5, "can_success_rate": 0.5,
+                "difference_points": 0.0, "disagreements": [], "sim_resampled_success_rate": 0.5, "noise_flips": 0,
+                "episodes": []}
+
+    text = section([result("nominal", "shipped"), result("shifted", "shipped")], "test machine", "--policy shipped")
+    assert text.count("Policy `shipped`: policies/shipped/td3_mixed") == 1
+    assert "Policy `" not in section([result("nominal", "out/my_policy")], "test machine", "--policy out/my_policy")
