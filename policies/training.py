@@ -121,13 +121,21 @@ def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwa
     return _init
 
 
+def checkpoint_steps(run_dir: Path) -> list[int]:
+    """The step counts of the run's checkpoints (checkpoints/model_N_steps.zip), ascending."""
+    found = (re.match(r"model_(\d+)_steps\.zip", f.name) for f in (Path(run_dir) / "checkpoints").glob("model_*_steps.zip"))
+    return sorted(int(m.group(1)) for m in found if m)
+
+
+def checkpoint_files(run_dir: Path, step: int) -> tuple[Path, Path]:
+    """The model and VecNormalize files of the run's checkpoint at ``step``."""
+    folder = Path(run_dir) / "checkpoints"
+    return folder / f"model_{step}_steps.zip", folder / f"vecnormalize_{step}_steps.pkl"
+
+
 def _latest_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
-    best = None
-    for f in (run_dir / "checkpoints").glob("model_*_steps.zip"):
-        m = re.match(r"model_(\d+)_steps\.zip", f.name)
-        if m and (best is None or int(m.group(1)) > best[1]):
-            best = (f, int(m.group(1)))
-    return best
+    steps = checkpoint_steps(run_dir)
+    return (checkpoint_files(run_dir, steps[-1])[0], steps[-1]) if steps else None
 
 
 def train(
@@ -169,8 +177,8 @@ def train(
     if resume and latest is None:
         print(f"no checkpoint in {out / 'checkpoints'}: starting a new run")
     if config.normalize_obs:
-        if latest is not None and (out / "checkpoints" / f"vecnormalize_{latest[1]}_steps.pkl").exists():
-            venv = VecNormalize.load(str(out / "checkpoints" / f"vecnormalize_{latest[1]}_steps.pkl"), venv)
+        if latest is not None and checkpoint_files(out, latest[1])[1].exists():
+            venv = VecNormalize.load(str(checkpoint_files(out, latest[1])[1]), venv)
             venv.training = True
         else:
             venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0, gamma=gamma)

@@ -109,17 +109,16 @@ def _add_export(sub) -> None:
 
 def _export(args) -> int:
     from ..policies.export import export_model
+    from ..policies.training import checkpoint_files, checkpoint_steps
 
     if args.run:
         run = Path(args.run)
         if args.checkpoint is None:
             model, vn = run / "final_model.zip", run / "final_vecnormalize.pkl"
         else:
-            model = run / "checkpoints" / f"model_{args.checkpoint}_steps.zip"
-            vn = run / "checkpoints" / f"vecnormalize_{args.checkpoint}_steps.pkl"
+            model, vn = checkpoint_files(run, args.checkpoint)
         if not model.exists():
-            steps = sorted(int(f.stem.split("_")[1]) for f in (run / "checkpoints").glob("model_*_steps.zip"))
-            raise SystemExit(f"error: no {model}; checkpoints in {run}: {steps or 'none'}")
+            raise SystemExit(f"error: no {model}; checkpoints in {run}: {checkpoint_steps(run) or 'none'}")
         out = export_model(model, args.out, vn if vn.exists() else None, run / "run.json")
     elif args.model:
         if args.checkpoint is not None:

@@ -22,16 +22,15 @@ from pathlib import Path
 from ..policies.export import export_model
 from ..policies.plots import plot_learning_curve
 from ..policies.runtime import SHIPPED_DIR
-from ..policies.training import CONFIG_DIR
+from ..policies.training import CONFIG_DIR, checkpoint_files, checkpoint_steps
 
 
 def choose(run: Path, which: str) -> tuple[Path, Path | None, int | None]:
-    ck = run / "checkpoints"
     if which == "final":
         return run / "final_model.zip", run / "final_vecnormalize.pkl", None
     if which == "best":
         evals = json.loads((run / "evaluations.json").read_text())
-        steps = {int(p.stem.split("_")[1]) for p in ck.glob("model_*_steps.zip")}
+        steps = set(checkpoint_steps(run))
         # The final model competes too: the last evaluation is of it when the run ended there.
         final = json.loads((run / "run.json").read_text()).get("timesteps") if (run / "final_model.zip").exists() else None
         scored = [(e["success_rate"], e["mean_progress"], e["timesteps"]) for e in evals if e["timesteps"] in steps or e["timesteps"] == final]
@@ -42,7 +41,7 @@ def choose(run: Path, which: str) -> tuple[Path, Path | None, int | None]:
             return run / "final_model.zip", run / "final_vecnormalize.pkl", step
     else:
         step = int(which)
-    return ck / f"model_{step}_steps.zip", ck / f"vecnormalize_{step}_steps.pkl", step
+    return (*checkpoint_files(run, step), step)
 
 
 def baseline_on_held_out(meta: dict) -> float:
