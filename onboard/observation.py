@@ -91,6 +91,10 @@ class ObservationBuilder:
             self.slices[name] = slice(start, start + size)
             start += size
         self.size = start
+        # The heightmap refreshes at 10 Hz under 20 Hz control, so every other
+        # build gets the same map: its inpainted, clipped cells are kept and reused.
+        self._last_heightmap: np.ndarray | None = None
+        self._last_cells: np.ndarray | None = None
 
     @property
     def blind(self) -> bool:
@@ -116,12 +120,22 @@ class ObservationBuilder:
         if self.heightmap is not None:
             if heightmap is None:
                 raise ValueError("this builder expects a heightmap (it was made with a HeightmapSpec)")
-            h = fill_missing(heightmap)
-            if h.shape != self.heightmap.shape:
-                raise ValueError(f"heightmap shape {h.shape} != {self.heightmap.shape}")
-            obs[s["heightmap"]] = np.clip(h, -self.heightmap.clip, self.heightmap.clip).ravel()
+            obs[s["heightmap"]] = self._heightmap_cells(heightmap)
         np.nan_to_num(obs, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
         return obs
+
+    def _heightmap_cells(self, heightmap: np.ndarray) -> np.ndarray:
+        """Inpainted and clipped heightmap cells, flat; the last result is reused
+        for an identical map (same values, NaNs in the same cells)."""
+        last = self._last_heightmap
+        if last is not None and last.shape == np.shape(heightmap) and np.array_equal(last, heightmap, equal_nan=True):
+            return self._last_cells
+        h = fill_missing(heightmap)
+        if h.shape != self.heightmap.shape:
+            raise ValueError(f"heightmap shape {h.shape} != {self.heightmap.shape}")
+        cells = np.clip(h, -self.heightmap.clip, self.heightmap.clip).ravel()
+        self._last_heightmap, self._last_cells = np.array(heightmap, dtype=float, copy=True), cells
+        return cells
 
     def describe(self) -> list[dict]:
         """The layout as data (exported next to a policy's weights)."""

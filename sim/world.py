@@ -306,11 +306,8 @@ class TrackedRobotSim:
         frm = np.column_stack([xy_world, np.full(n, z_from)])
         to = np.column_stack([xy_world, np.full(n, z_to)])
         hits = p.rayTestBatch(frm.tolist(), to.tolist(), collisionFilterMask=TERRAIN_GROUP, physicsClientId=self.ray_client)
-        out = np.full(n, np.nan)
-        for i, h in enumerate(hits):
-            if h[0] >= 0:
-                out[i] = h[3][2]
-        return out
+        nan = math.nan
+        return np.array([h[3][2] if h[0] >= 0 else nan for h in hits])
 
     def render(self, width: int = 480, height: int = 320) -> np.ndarray:
         """A chase-camera RGB image (pybullet's CPU renderer)."""

@@ -1,0 +1,56 @@
+"""The one observation builder: layout, inpainting of missing heightmap cells, reuse of the last map."""
+
+import numpy as np
+
+from flipperctl.onboard import HeightmapSpec, ObservationBuilder, fill_missing
+from flipperctl.onboard.state import EstimatedState
+
+
+def _state() -> EstimatedState:
+    return EstimatedState(
+        roll=0.01,
+        pitch=-0.02,
+        angular_velocity=np.zeros(3),
+        flipper_position=np.zeros(4),
+        flipper_velocity=np.zeros(4),
+        flipper_torque=np.zeros(4),
+    )
+
+
+def _ramp(spec: HeightmapSpec) -> np.ndarray:
+    nx, ny = spec.shape
+    return np.tile(np.linspace(-0.2, 0.4, nx)[:, None], (1, ny))
+
+
+def test_missing_cells_are_inpainted_from_their_neighbours():
+    spec = HeightmapSpec()
+    hm = _ramp(spec)
+    holed = hm.copy()
+    holed[8:11, 4:6] = np.nan
+    filled = fill_missing(holed)
+    assert np.all(np.isfinite(filled))
+    # A hole in a smooth ramp is filled with values between the rows around it.
+    assert np.all(filled[8:11, 4:6] >= hm[7, 0] - 1e-3) and np.all(filled[8:11, 4:6] <= hm[11, 0] + 1e-3)
+    assert np.allclose(filled[~np.isnan(holed)], hm[~np.isnan(holed)], atol=1e-6)
+    assert np.all(fill_missing(np.full(spec.shape, np.nan)) == 0.0)
+
+
+def test_a_changed_heightmap_is_never_served_from_the_last_build():
+    spec = HeightmapSpec()
+    b = ObservationBuilder(heightmap=spec)
+    cells = b.slices["heightmap"]
+    hm = _ramp(spec)
+    hm[3, 3] = np.nan
+    first = b.build(_state(), 0.3, np.zeros(5), hm)
+    again = b.build(_state(), 0.3, np.zeros(5), hm.copy())
+    assert np.array_equal(first, again)
+    # The caller changes its array in place (as a driver refilling a buffer would):
+    # the builder must see the new values, not its kept result.
+    hm[:, :] += 0.1
+    shifted = b.build(_state(), 0.3, np.zeros(5), hm)
+    assert np.allclose(shifted[cells], np.clip(first[cells] + 0.1, -spec.clip, spec.clip), atol=1e-5)
+    # A new missing cell with the values otherwise unchanged is a different map too.
+    hm[5, 5] = np.nan
+    holed = b.build(_state(), 0.3, np.zeros(5), hm)
+    fresh = ObservationBuilder(heightmap=spec).build(_state(), 0.3, np.zeros(5), hm)
+    assert np.array_equal(holed, fresh)
