@@ -121,7 +121,9 @@ class ObservationBuilder:
             if heightmap is None:
                 raise ValueError("this builder expects a heightmap (it was made with a HeightmapSpec)")
             obs[s["heightmap"]] = self._heightmap_cells(heightmap)
-        np.nan_to_num(obs, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+        bad = ~np.isfinite(obs)
+        if bad.any():  # (np.nan_to_num does the same at several times the cost)
+            obs[bad] = 0.0
         return obs
 
     def _heightmap_cells(self, heightmap: np.ndarray) -> np.ndarray:

@@ -54,3 +54,15 @@ def test_a_changed_heightmap_is_never_served_from_the_last_build():
     holed = b.build(_state(), 0.3, np.zeros(5), hm)
     fresh = ObservationBuilder(heightmap=spec).build(_state(), 0.3, np.zeros(5), hm)
     assert np.array_equal(holed, fresh)
+
+
+def test_non_finite_state_values_reach_the_policy_as_zeros():
+    b = ObservationBuilder(heightmap=None)
+    st = _state()
+    st.roll = float("nan")
+    st.flipper_torque = np.array([np.inf, -np.inf, 1.0, 0.0])
+    obs = b.build(st, 0.3, np.zeros(5))
+    assert np.all(np.isfinite(obs))
+    assert obs[b.slices["roll_pitch"]][0] == 0.0
+    assert np.array_equal(obs[b.slices["flipper_torque"]][:2], [0.0, 0.0])
+    assert obs[b.slices["flipper_torque"]][2] > 0.0
