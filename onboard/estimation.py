@@ -38,7 +38,15 @@ class EstimatorConfig:
 class ConstantVelocityFilter:
     """Position and velocity of ``n`` independent channels from position
     measurements: one constant-velocity Kalman filter with state
-    [p_0..p_n-1, v_0..v_n-1] (all flippers in one filter, both tracks in another)."""
+    [p_0..p_n-1, v_0..v_n-1] (all flippers in one filter, both tracks in another).
+
+    The model is linear and time-invariant, so the covariance and the gain
+    converge; once the covariance changes by less than ``STEADY_TOL`` (relative)
+    in a step, the filter runs on filterpy's steady-state predict/update, which
+    skips the covariance and gain arithmetic.  A reset starts the full filter again.
+    """
+
+    STEADY_TOL = 1e-12
 
     def __init__(self, n: int, dt: float, measurement_std: float, accel_std: float) -> None:
         kf = KalmanFilter(dim_x=2 * n, dim_z=n)
@@ -59,11 +67,20 @@ class ConstantVelocityFilter:
         n = self.n
         self.kf.x = np.concatenate([np.asarray(position, dtype=float), np.zeros(n)]).reshape(2 * n, 1)
         self.kf.P = np.diag([self._p0] * n + [1e-2] * n)
+        self.steady = False
 
     def update(self, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        self.kf.predict()
-        self.kf.update(np.asarray(position, dtype=float).reshape(self.n, 1))
-        x = self.kf.x.ravel()
+        kf = self.kf
+        z = np.asarray(position, dtype=float).reshape(self.n, 1)
+        if self.steady:
+            kf.predict_steadystate()
+            kf.update_steadystate(z)
+        else:
+            before = kf.P
+            kf.predict()
+            kf.update(z)
+            self.steady = float(np.abs(kf.P - before).max()) <= self.STEADY_TOL * float(np.abs(kf.P).max())
+        x = kf.x.ravel()
         return x[: self.n].copy(), x[self.n :].copy()
 
 

@@ -74,7 +74,8 @@ class TrackedRobotSim:
         self.client = p.connect(p.DIRECT)
         # The heightmap's rays are cast in a second client that holds only the terrain:
         # in the physics client they would pass the robot's links, which pybullet
-        # tests (and masks out) at as much cost as the terrain itself.
+        # tests (and masks out) at as much cost as the terrain itself.  There the
+        # terrain is a triangle mesh of the same boxes (_build_ray_terrain).
         self.ray_client = p.connect(p.DIRECT)
         self.robot_id = -1
         self.terrain_ids: list[int] = []
@@ -167,7 +168,7 @@ class TrackedRobotSim:
         for tid in self._ray_terrain_ids:
             p.removeBody(tid, physicsClientId=self.ray_client)
         self.terrain_ids = _build_terrain(course, self.client, visual=True)
-        self._ray_terrain_ids = _build_terrain(course, self.ray_client, visual=False)
+        self._ray_terrain_ids = [_build_ray_terrain(course, self.ray_client)]
         self.course = course
 
     def apply_dynamics(self, dyn: DynamicsSample) -> None:
@@ -355,3 +356,32 @@ def _build_terrain(course: Course, client: int, visual: bool) -> list[int]:
         p.changeDynamics(tid, -1, lateralFriction=1.0, physicsClientId=client)
         ids.append(tid)
     return ids
+
+
+# Corners of a box as (sx, sy, sz) sign bits (index = 4*[sx>0] + 2*[sy>0] + [sz>0])
+# and its six faces, each split into two triangles.
+_BOX_CORNERS = [(sx, sy, sz) for sx in (-1.0, 1.0) for sy in (-1.0, 1.0) for sz in (-1.0, 1.0)]
+_BOX_FACES = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+
+
+def _build_ray_terrain(course: Course, client: int) -> int:
+    """The course as one static triangle mesh in ``client`` (the heightmap's ray
+    client); its id.
+
+    Bullet tests a ray against a box shape with a general convex cast, against a
+    mesh with its triangle BVH: about half the cost for the same surfaces (the
+    heights agree with the physics world's boxes to ~1e-15 m, tested).
+    """
+    vertices: list[list[float]] = []
+    indices: list[int] = []
+    for b in course.boxes:
+        rot = np.array(p.getMatrixFromQuaternion(p.getQuaternionFromEuler((0.0, b.pitch, 0.0)))).reshape(3, 3)
+        base = len(vertices)
+        half = np.asarray(b.half_extents)
+        vertices += [(np.asarray(b.centre) + rot @ (half * corner)).tolist() for corner in _BOX_CORNERS]
+        for a, b1, c1, d in _BOX_FACES:
+            indices += [base + a, base + b1, base + c1, base + a, base + c1, base + d]
+    col = p.createCollisionShape(p.GEOM_MESH, vertices=vertices, indices=indices, flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=client)
+    tid = p.createMultiBody(0, col, -1, [0, 0, 0], physicsClientId=client)
+    p.setCollisionFilterGroupMask(tid, -1, TERRAIN_GROUP, ROBOT_GROUP | TERRAIN_GROUP, physicsClientId=client)
+    return tid

@@ -189,28 +189,61 @@ def test_success_flag_is_in_every_step_info_for_monitor_on_truncation():
         env.close()
 
 
+def _box_surface_heights(boxes, xy: np.ndarray, top: float = 4.0) -> np.ndarray:
+    """Exact height of the first box surface a vertical ray from ``top`` meets
+    (slab test in each box's frame), NaN where it meets none: the reference."""
+    best = np.full(len(xy), np.inf)  # distance travelled down from ``top``
+    origins = np.column_stack([xy, np.full(len(xy), top)])
+    for b in boxes:
+        c, s = np.cos(b.pitch), np.sin(b.pitch)
+        rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])  # about y, as pybullet's Euler (0, pitch, 0)
+        o = (origins - np.asarray(b.centre)) @ rot  # rows: R^T (origin - centre)
+        d = np.array([0.0, 0.0, -1.0]) @ rot
+        h = np.asarray(b.half_extents)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (-h - o) / d, (h - o) / d
+        flat = np.abs(d) < 1e-12  # ray parallel to a slab: inside it or never
+        lo = np.where(flat, np.where(np.abs(o) <= h, -np.inf, np.inf), np.minimum(t1, t2))
+        hi = np.where(flat, np.where(np.abs(o) <= h, np.inf, -np.inf), np.maximum(t1, t2))
+        enter, leave = lo.max(axis=1), hi.min(axis=1)
+        hit = (enter <= leave) & (enter >= 0.0)
+        best = np.where(hit & (enter < best), enter, best)
+    return np.where(np.isfinite(best), top - best, np.nan)
+
+
 def test_heightmap_rays_in_the_terrain_only_client_match_the_physics_world():
-    # The rays are cast in a copy of the course without the robot (cheaper); on every
-    # course the heights must equal those cast in the physics client itself.
+    # The rays are cast against a triangle mesh of the course's boxes, in a client
+    # without the robot (cheaper).  On every terrain family, their heights must be
+    # the boxes' exact surface heights, and agree with rays cast against the boxes
+    # in the physics client.  pybullet's ray-box test is a convex cast: ~1e-7 m
+    # off on faces and up to ~1 mm within a few mm of a tilted box's corner, where
+    # the mesh is still exact.
     import pybullet as p
 
+    from flipperctl.sim.config import TERRAIN_FAMILIES
     from flipperctl.sim.world import TERRAIN_GROUP
 
-    env = FlipperEnv(terrain="mixed")
-    try:
-        for seed in (0, 1, 2):
-            env.reset(seed=seed)
-            for _ in range(30):
-                env.step(np.zeros(5, dtype=np.float32))
-            w = env.world
-            origin = w.base_frame_position()
-            xy = env.sensors._grid + origin[:2]
-            fast = w.raycast_heights(xy, origin[2] + 3.0, origin[2] - 3.0)
-            frm = [[x, y, origin[2] + 3.0] for x, y in xy]
-            to = [[x, y, origin[2] - 3.0] for x, y in xy]
-            hits = p.rayTestBatch(frm, to, collisionFilterMask=TERRAIN_GROUP, physicsClientId=w.client)
-            ref = np.array([h[3][2] if h[0] >= 0 else np.nan for h in hits])
-            np.testing.assert_array_equal(fast, ref)
-            assert np.isfinite(ref).mean() > 0.9
-    finally:
-        env.close()
+    def heights(xy, client, mask=None):
+        frm = [[x, y, 4.0] for x, y in xy]
+        to = [[x, y, -4.0] for x, y in xy]
+        kw = {} if mask is None else {"collisionFilterMask": mask}
+        return np.array([h[3][2] if h[0] >= 0 else np.nan for h in p.rayTestBatch(frm, to, physicsClientId=client, **kw)])
+
+    rng = np.random.default_rng(0)
+    for terrain in TERRAIN_FAMILIES:
+        env = FlipperEnv(terrain=terrain)
+        try:
+            for seed in (0, 1):
+                env.reset(seed=seed)
+                w = env.world
+                xy = np.column_stack([rng.uniform(-1.0, w.course.goal_x + 1.0, 1500), rng.uniform(-0.6, 0.6, 1500)])
+                mesh = heights(xy, w.ray_client)
+                boxes = heights(xy, w.client, TERRAIN_GROUP)
+                exact = _box_surface_heights(w.course.boxes, xy)
+                assert np.isfinite(exact).mean() > 0.9
+                assert np.array_equal(np.isnan(mesh), np.isnan(exact))
+                np.testing.assert_allclose(mesh, exact, rtol=0, atol=1e-9, err_msg=f"{terrain} seed {seed}")
+                assert np.array_equal(np.isnan(boxes), np.isnan(exact))
+                assert np.mean(np.abs(boxes - exact) <= 1e-5) > 0.99, (terrain, seed)
+        finally:
+            env.close()
