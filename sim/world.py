@@ -368,9 +368,10 @@ def _build_ray_terrain(course: Course, client: int) -> int:
     """The course as one static triangle mesh in ``client`` (the heightmap's ray
     client); its id.
 
-    Bullet tests a ray against a box shape with a general convex cast, against a
-    mesh with its triangle BVH: about half the cost for the same surfaces (the
-    heights agree with the physics world's boxes to ~1e-15 m, tested).
+    Bullet tests a ray against a box shape with a general convex cast (~1e-7 m
+    off on a face, up to 1 mm within a few mm of a tilted box's corner) and
+    against a mesh with exact ray-triangle tests over a BVH, in less time.  The
+    mesh's heights are the boxes' exact surface heights (tested).
     """
     vertices: list[list[float]] = []
     indices: list[int] = []

@@ -4,10 +4,10 @@
 2. randomisation: on vs off (dense reward), evaluated on `shifted`.
 
 The dense + randomisation-on runs serve both ablations.  Runs go two at a time
-(one core each).  Results: runs/ablations/results.json, a markdown table and two
+(one core each).  Results: runs/ablations/CONFIG/results.json, a markdown table and two
 plots (written where --report points).
 
-    python -m flipperctl.tools.ablations --timesteps 60000 --episodes 20
+    python -m flipperctl.tools.ablations --timesteps 20000 --episodes 20
 """
 
 from __future__ import annotations
@@ -55,18 +55,20 @@ def _evaluate(run: Path, suite: str, episodes: int, policy: str | None = None) -
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--algo", default="td3", choices=["td3", "a2c"])
-    ap.add_argument("--config", default="td3_residual", help="training config (default: td3_residual, the shipped TD3's)")
+    ap.add_argument("--config", default="td3_residual_zero_climb", help="training config (default: td3_residual_zero_climb, the shipped TD3's)")
     ap.add_argument("--timesteps", type=int, default=60_000, help="budget per run (default: 60000)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--episodes", type=int, default=20, help="evaluation episodes per run (default: 20)")
-    ap.add_argument("--root", default="runs/ablations")
+    ap.add_argument("--root", default=None, help="folder of the runs (default: runs/ablations/CONFIG); finished runs there are reused")
     ap.add_argument("--report", default="docs/ablations", help="folder for the table and plots")
     ap.add_argument("--markdown", default="BENCHMARKS.md", help="file whose ablation section is rewritten (default: BENCHMARKS.md)")
+    ap.add_argument("--notes", default=None, help="a markdown file appended to the section (a reading of the results)")
     args = ap.parse_args(argv)
     from .benchmarks_md import arguments, machine_line, update_section
 
     machine = machine_line()
-    root = Path(args.root)
+    # Finished runs are reused by name, so each config keeps its own folder.
+    root = Path(args.root or f"runs/ablations/{args.config}")
     root.mkdir(parents=True, exist_ok=True)
     jobs = []
     for seed in args.seeds:
@@ -97,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     text = "\n".join([SECTION, "", f"Command: `python -m flipperctl.tools.ablations {arguments(argv)}`", "",
                       f"Machine: {machine}; {(time.time() - t0) / 60:.0f} min, two runs at a time (one core each).", "",
                       table(results), f"Plots: {report / 'ablation_reward.png'}, {report / 'ablation_randomization.png'}.", ""])
+    if args.notes and Path(args.notes).exists():
+        text += "\n" + Path(args.notes).read_text()
     update_section(Path(args.markdown), SECTION, text)
     return 0
 
