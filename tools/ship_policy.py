@@ -19,6 +19,7 @@ import shutil
 import sys
 from pathlib import Path
 
+from ..policies.evaluation import SUITE_DIR
 from ..policies.export import export_model
 from ..policies.plots import plot_learning_curve
 from ..policies.runtime import SHIPPED_DIR
@@ -62,6 +63,17 @@ def baseline_on_held_out(meta: dict) -> float:
         env.close()
 
 
+def suite_results(folder: Path, name: str) -> dict[str, Path]:
+    """report_policies' result files for policy ``name`` in ``folder``, by suite:
+    NAME_SUITE.json for each shipped suite (so td3_4envs_hard.json is not td3's)."""
+    found = {}
+    for f in sorted(folder.glob(f"{name}_*.json")):
+        suite = f.stem[len(name) + 1 :]
+        if (SUITE_DIR / f"{suite}.toml").exists():
+            found[suite] = f
+    return found
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", required=True)
@@ -89,8 +101,7 @@ def main(argv: list[str] | None = None) -> int:
                         title=f"{meta['algo'].upper()} {meta['env']} ({meta['reward']}, seed {meta['seed']}), shipped at {meta['shipped_checkpoint']}")
     evals = {}
     if args.evals:
-        for f in sorted(Path(args.evals).glob(f"{args.eval_name or args.name}_*.json")):
-            suite = f.stem[len((args.eval_name or args.name)) + 1:]
+        for suite, f in suite_results(Path(args.evals), args.eval_name or args.name).items():
             data = json.loads(f.read_text())
             shutil.copy(f, out / f"eval_{suite}.json")
             evals[suite] = data["summary"]

@@ -151,3 +151,16 @@ def test_cli_export_of_a_checkpoint_keeps_the_runs_residual_scale(trained, tmp_p
         assert meta["residual_scale"] == 0.4 and meta["observation_normalization"] is not None
     with pytest.raises(SystemExit, match=r"checkpoints in .*: \[200\]"):
         main(["export", "--run", str(run), "--checkpoint", "300", "--out", str(tmp_path / "c")])
+
+
+def test_ship_policy_takes_only_its_own_suite_results(tmp_path):
+    # report_policies writes NAME_SUITE.json for every policy into one folder;
+    # td3_4envs_hard.json must not ship with td3 as a suite called "4envs_hard".
+    from flipperctl.tools.ship_policy import suite_results
+
+    for name in ("td3_nominal", "td3_hard", "td3_4envs_hard", "td3_4envs_nominal", "a2c_nominal", "td3_notasuite"):
+        (tmp_path / f"{name}.json").write_text("{}")
+    found = suite_results(tmp_path, "td3")
+    assert sorted(found) == ["hard", "nominal"]
+    assert found["hard"].name == "td3_hard.json"
+    assert sorted(suite_results(tmp_path, "td3_4envs")) == ["hard", "nominal"]
