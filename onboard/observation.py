@@ -130,7 +130,7 @@ class ObservationBuilder:
         """Inpainted and clipped heightmap cells, flat; the last result is reused
         for an identical map (same values, NaNs in the same cells)."""
         last = self._last_heightmap
-        if last is not None and last.shape == np.shape(heightmap) and np.array_equal(last, heightmap, equal_nan=True):
+        if last is not None and np.array_equal(last, heightmap, equal_nan=True):  # (False for another shape)
             return self._last_cells
         h = fill_missing(heightmap)
         if h.shape != self.heightmap.shape:

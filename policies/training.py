@@ -177,8 +177,9 @@ def train(
     if resume and latest is None:
         print(f"no checkpoint in {out / 'checkpoints'}: starting a new run")
     if config.normalize_obs:
-        if latest is not None and checkpoint_files(out, latest[1])[1].exists():
-            venv = VecNormalize.load(str(checkpoint_files(out, latest[1])[1]), venv)
+        saved_stats = checkpoint_files(out, latest[1])[1] if latest is not None else None
+        if saved_stats is not None and saved_stats.exists():
+            venv = VecNormalize.load(str(saved_stats), venv)
             venv.training = True
         else:
             venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0, gamma=gamma)
