@@ -48,6 +48,10 @@ class TrainConfig:
     normalize_obs: bool = True
     hyperparams: dict[str, Any] = field(default_factory=dict)
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    # Merged over env_kwargs for the training envs only (for example a harder
+    # difficulty range): the held-out evaluation keeps env_kwargs, so checkpoints
+    # are still picked on the distribution the policy is measured on.
+    train_env_kwargs: dict[str, Any] = field(default_factory=dict)
     # Learn a correction of the baseline controller (policies.residual); 0 learns from scratch.
     residual_scale: float = 0.0
     # Zero the policy's output layer at the start, so a residual policy begins as
@@ -171,7 +175,8 @@ def train(
     reward_cfg.resolved()  # validate early
 
     set_random_seed(seed)
-    fns = [make_env_fn(env_id, seed * 1000, i, reward_cfg, config.env_kwargs, residual_scale=config.residual_scale) for i in range(config.n_envs)]
+    train_kwargs = {**config.env_kwargs, **config.train_env_kwargs}
+    fns = [make_env_fn(env_id, seed * 1000, i, reward_cfg, train_kwargs, residual_scale=config.residual_scale) for i in range(config.n_envs)]
     venv = SubprocVecEnv(fns, start_method="spawn") if config.vec_env == "subproc" and config.n_envs > 1 else DummyVecEnv(fns)
     latest = _latest_checkpoint(out) if resume else None
     if resume and latest is None:
