@@ -168,3 +168,36 @@ def test_actor_warmup_is_refused_for_td3(tmp_path):
     path.write_text(TINY.replace('reward = "dense"', 'reward = "dense"\nactor_warmup_steps = 100'))
     with pytest.raises(ValueError, match="actor_warmup_steps is for algo 'a2c'"):
         TrainConfig.load(path)
+
+
+def test_train_env_kwargs_reach_only_the_training_envs(tmp_path, monkeypatch):
+    """A harder training range must not move the held-out evaluation that picks checkpoints."""
+    from flipperctl.policies import callbacks, training
+
+    seen = {"train": [], "eval": []}
+    make_env_fn = training.make_env_fn
+    held_out = callbacks.HeldOutEvalCallback
+
+    def recording_make_env_fn(env_id, seed, rank, reward, env_kwargs, **kw):
+        seen["train"].append(dict(env_kwargs))
+        return make_env_fn(env_id, seed, rank, reward, env_kwargs, **kw)
+
+    def recording_held_out(env_id, env_kwargs, *args, **kw):
+        seen["eval"].append(dict(env_kwargs))
+        return held_out(env_id, env_kwargs, *args, **kw)
+
+    monkeypatch.setattr(training, "make_env_fn", recording_make_env_fn)
+    monkeypatch.setattr(callbacks, "HeldOutEvalCallback", recording_held_out)
+    cfg_path = tmp_path / "tiny.toml"
+    cfg_path.write_text(TINY.replace('env = "Flipper-Flat-v0"', 'env = "Flipper-Mixed-v0"\nenv_kwargs = { randomize = false }\ntrain_env_kwargs = { difficulty = [0.9, 1.0] }'))
+    train(TrainConfig.load(cfg_path), tmp_path / "run", seed=0, timesteps=120, progress_bar=False)
+    assert seen["train"] == [{"randomize": False, "difficulty": [0.9, 1.0]}]
+    assert seen["eval"] == [{"randomize": False}]
+
+    import gymnasium as gym
+
+    import flipperctl.sim  # noqa: F401
+
+    env = gym.make("Flipper-Mixed-v0", **seen["train"][0])
+    difficulties = [env.reset(seed=s)[1]["difficulty"] for s in range(5)]
+    assert all(0.9 <= d <= 1.0 for d in difficulties)
