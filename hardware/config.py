@@ -88,7 +88,7 @@ class TimingConfig:
     heartbeat_timeout: float = 0.25
     tpdo_timeout_cycles: int = 4  # a TPDO older than this many of its periods is stale (data never 50 ms old)
     tpdo_wait: float = 0.004  # s: how long a cycle waits after SYNC for the TPDOs
-    velocity_tpdo_every: int = 5  # TPDO2 (velocity actual) on every n-th SYNC: bus load
+    velocity_tpdo_every: int = 5  # TPDO2 (velocity actual, error code) on every n-th SYNC: bus load
     bring_up_timeout: float = 2.0  # s for NMT, heartbeats and enabling the drives
     sdo_timeout: float = 0.3  # s per SDO response
     spin: float = 0.0004  # s: busy-wait this long before each cycle instead of sleeping

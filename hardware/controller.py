@@ -529,7 +529,7 @@ class FlipperController:
         for d in self.devices:
             while d.emcy:
                 e = d.emcy.popleft()
-                emcy.append((d.name, e.code, e.get_desc()))
+                emcy.append((d.name, e.code, p.describe_error(e.code)))
         sup = self.supervisor
         sup.check(now, [d.health for d in self.devices], samples, emcy, self._sync_time)
         for name in list(self._enabled):

@@ -44,6 +44,7 @@ class DriveSample:
     torque: float = 0.0  # N m
     time: float = -math.inf  # monotonic time of the TPDO1 it came from
     velocity_time: float = -math.inf
+    error_code: int = 0  # 0x603F, from TPDO2 with the velocity
 
 
 @dataclass
@@ -204,7 +205,7 @@ class Drive(CanopenDevice):
         self.sample = DriveSample()
         self._limits = _plausible(config.robot, config.safety, kind)
         self._latest1: tuple[int, str, float, float, float] = (0, p.UNKNOWN, 0.0, 0.0, -math.inf)
-        self._latest2: tuple[float, float] = (0.0, -math.inf)
+        self._latest2: tuple[float, int, float] = (0.0, 0, -math.inf)
 
     def configure(self) -> None:
         r, t = self.config.robot, self.config.timing
@@ -264,7 +265,7 @@ class Drive(CanopenDevice):
             vel = self.units.from_counts(v.get(p.VELOCITY_ACTUAL, 0))
             if abs(vel) > self._limits[2]:
                 return False
-            self._latest2 = (vel, now)
+            self._latest2 = (vel, int(v.get(p.ERROR_CODE, 0)), now)
             return True
         return False
 
@@ -276,9 +277,9 @@ class Drive(CanopenDevice):
         sw, state, pos, tq, t = self._latest1
         if t > s.time:
             s.statusword, s.state, s.position, s.torque, s.time = sw, state, pos, tq, t
-        vel, t2 = self._latest2
+        vel, code, t2 = self._latest2
         if t2 > s.velocity_time:
-            s.velocity, s.velocity_time = vel, t2
+            s.velocity, s.error_code, s.velocity_time = vel, code, t2
         return s
 
     # -- cycle: write -----------------------------------------------------------

@@ -11,7 +11,7 @@ COB-ID     direction    content                                                 
 =========  ===========  ======================================================  ==========
 0x080      controller   SYNC (no data)                                          cycle
 0x180+id   drive        TPDO1: statusword 0x6041, position 0x6064, torque 0x6077 SYNC
-0x280+id   drive        TPDO2: velocity actual 0x606C                            n-th SYNC
+0x280+id   drive        TPDO2: velocity actual 0x606C, error code 0x603F         n-th SYNC
 0x200+id   controller   RPDO1 flipper: controlword, target position 0x607A,     cycle
                         max torque 0x6072 / track: controlword, target
                         velocity 0x60FF
@@ -97,6 +97,25 @@ EMCY_HEARTBEAT = 0x8130  # life guard or heartbeat error
 EMCY_FOLLOWING_ERROR = 0x8611
 EMCY_REFERENCE_LIMIT = 0x8612  # a command outside the drive's limits
 EMCY_PARAMETER = 0x6320  # e.g. enabling in an unsupported mode
+
+# canopen's EmcyError.get_desc() names only the class ("Monitoring" for both
+# 0x8130 and 0x8611): a stop message should say which.
+ERROR_NAMES = {
+    EMCY_OVERCURRENT: "over-current",
+    EMCY_HEARTBEAT: "heartbeat lost (life guard or heartbeat error)",
+    EMCY_FOLLOWING_ERROR: "following error",
+    EMCY_REFERENCE_LIMIT: "reference limit",
+    EMCY_PARAMETER: "parameter error",
+}
+
+
+def describe_error(code: int) -> str:
+    """A CiA 301 / 402 error code (EMCY or 0x603F) in words."""
+    if code in ERROR_NAMES:
+        return ERROR_NAMES[code]
+    from canopen.emcy import EmcyError
+
+    return EmcyError(code, 0, b"", 0.0).get_desc() or "unknown error"
 
 
 class Mode(IntEnum):
@@ -199,9 +218,11 @@ DRIVE_TPDO1 = PdoLayout(1, (_e(STATUSWORD, 16), _e(POSITION_ACTUAL, 32), _e(TORQ
 
 
 def drive_tpdo2(every: int) -> PdoLayout:
-    """Velocity actual on every ``every``-th SYNC (it feeds telemetry and the
-    over-speed check, not the estimators, so it need not cost bus load every cycle)."""
-    return PdoLayout(2, (_e(VELOCITY_ACTUAL, 32),), transmission_type=every)
+    """Velocity actual and error code on every ``every``-th SYNC (velocity feeds
+    telemetry and the over-speed check, not the estimators, so it need not cost
+    bus load every cycle).  The error code names a fault's cause even when the
+    drive's EMCY frame was lost."""
+    return PdoLayout(2, (_e(VELOCITY_ACTUAL, 32), _e(ERROR_CODE, 16)), transmission_type=every)
 
 
 IMU_TPDOS = (

@@ -24,7 +24,7 @@ import logging
 import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 
 import numpy as np
@@ -57,9 +57,13 @@ class SafetyEvent:
     state: SafetyState
     reason: str
     node: str | None = None
+    # Learned after the stop: a drive seen in FAULT before its error code arrived
+    # (TPDO2 comes every n-th cycle, and the EMCY frame may have been lost).
+    cause: str | None = None
 
     def as_dict(self) -> dict:
-        return {"time": self.time, "from": self.previous.value, "to": self.state.value, "reason": self.reason, "node": self.node}
+        return {"time": self.time, "from": self.previous.value, "to": self.state.value, "reason": self.reason, "node": self.node,
+                "cause": self.cause}
 
 
 class SafetySupervisor:
@@ -175,7 +179,19 @@ class SafetySupervisor:
                     self.trip(SafetyState.FAULT, faulted[0][1], faulted[0][0])
                 else:
                     self.trip(SafetyState.QUICK_STOP, reason, node)
+            self._name_fault_causes(drives)
             return found
+
+    def _name_fault_causes(self, drives: dict[str, DriveSample]) -> None:
+        """Give a "drive in FAULT" stop the drive's error code once it is known."""
+        for i in range(len(self.events) - 1, -1, -1):
+            event = self.events[i]
+            if event.state not in STOPPED:
+                return  # only the stops since the last arm or reset
+            s = drives.get(event.node or "")
+            if event.cause is None and event.reason.startswith("drive") and s is not None and s.error_code:
+                self.events[i] = replace(event, cause=f"error code 0x{s.error_code:04X}: {p.describe_error(s.error_code)}")
+                logger.warning("safety: %s's fault: %s", event.node, self.events[i].cause)
 
     def drive_left_enabled(self, name: str, state: str) -> None:
         """An enabled drive reported another state while armed."""

@@ -93,7 +93,7 @@ def markdown(runs: list[dict[str, Any]], command: str) -> str:
               "average exceeded the core count), not the loop's own work: the medians match. On the robot run the loop "
               "under SCHED_FIFO (`flipper deploy --rt-priority 50`, needs CAP_SYS_NICE).",
               f"Frames per second: {runs[0]['bus_frames_per_s']:.0f} (by data length: {runs[0]['frames_by_length']}); "
-              "velocity TPDO2 on every 5th SYNC (timing.velocity_tpdo_every) keeps the worst case under 25 %.", ""]
+              "TPDO2 (velocity, error code) on every 5th SYNC (timing.velocity_tpdo_every) keeps the worst case under 25 %.", ""]
     return "\n".join(lines)
 
 

@@ -106,7 +106,8 @@ def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", 
     frames = rec["frames_final"]
     log_ok, logged, expected_frames = log_check(log, rec["sniffed"])
     checks = {"flippers within soft limits": within_limits, "CAN log complete": log_ok}
-    message = stops[0]["reason"] + (f" [{stops[0]['node']}]" if stops and stops[0]["node"] else "") if stops else ""
+    first = stops[0] if stops else None
+    message = (first["reason"] + (f" ({first['cause']})" if first.get("cause") else "") + (f" [{first['node']}]" if first["node"] else "")) if first else ""
     if sc.expect == "stop":
         checks["safe stop"] = bool(stops)
         if sc.names:

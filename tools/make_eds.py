@@ -158,7 +158,8 @@ def bus_dbc():
     cfg = HardwareConfig()
     u = cfg.units
     names = {p.STATUSWORD: "Statusword", p.POSITION_ACTUAL: "PositionActual", p.TORQUE_ACTUAL: "TorqueActual", p.VELOCITY_ACTUAL: "VelocityActual",
-             p.CONTROLWORD: "Controlword", p.TARGET_POSITION: "TargetPosition", p.MAX_TORQUE: "MaxTorque", p.TARGET_VELOCITY: "TargetVelocity"}
+             p.CONTROLWORD: "Controlword", p.TARGET_POSITION: "TargetPosition", p.MAX_TORQUE: "MaxTorque", p.TARGET_VELOCITY: "TargetVelocity",
+             p.ERROR_CODE: "ErrorCode"}
     signed = {p.POSITION_ACTUAL, p.TORQUE_ACTUAL, p.VELOCITY_ACTUAL, p.TARGET_POSITION, p.TARGET_VELOCITY}
 
     def signals(layout: p.PdoLayout, counts: float, rated: float) -> list:

@@ -134,7 +134,7 @@ def test_drive_fault_stops_all_drives_and_reports_which_and_why(robot, make_cont
     assert np.allclose(ctl.reading.track_velocity, 0.0, atol=0.01)  # ramped down (left) / braked (right)
     assert np.allclose(ctl.reading.flipper_position, held, atol=0.01)  # flippers hold
     report = ctl.report()
-    assert {"node": "right", "code": "0x2310", "description": "Current"} in report["safety"]["emcy"]
+    assert {"node": "right", "code": "0x2310", "description": "over-current"} in report["safety"]["emcy"]
     # recovery is explicit: fault reset, then arm again
     ctl.reset_faults()
     assert ctl.supervisor.state == SafetyState.DISARMED
@@ -144,6 +144,25 @@ def test_drive_fault_stops_all_drives_and_reports_which_and_why(robot, make_cont
         ctl.step()
     assert ctl.supervisor.state == SafetyState.ARMED
     assert all(d.state == p.OPERATION_ENABLED for d in robot.drives.values())
+
+
+def test_a_drive_fault_whose_emcy_was_lost_is_named_by_its_error_code(robot, make_controller, config):
+    ctl = _armed(make_controller, HoldPolicy(), speed=0.2)
+    for _ in range(20):
+        ctl.step()
+    drive = robot.drive("right")
+    drive.emcy = lambda *a, **kw: None  # the EMCY frame is lost on the bus
+    drive.inject_fault(p.EMCY_HEARTBEAT, "hb")
+    for _ in range(3):
+        ctl.step()
+    assert ctl.supervisor.state == SafetyState.FAULT and not ctl.report()["safety"]["emcy"]
+    stop = [e for e in ctl.supervisor.events if e.state == SafetyState.FAULT][0]
+    assert stop.node == "right" and "FAULT" in stop.reason
+    for _ in range(2 * config.timing.velocity_tpdo_every):  # the error code comes with TPDO2
+        ctl.step()
+    stop = [e for e in ctl.supervisor.events if e.state == SafetyState.FAULT][0]
+    assert stop.cause is not None and "0x8130" in stop.cause and "heartbeat" in stop.cause
+    assert ctl.report()["safety"]["events"][-1]["cause"] == stop.cause
 
 
 def test_estop_from_another_thread(robot, make_controller):
