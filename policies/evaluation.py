@@ -11,6 +11,7 @@ policies/suites/, and a user can write their own in the same form::
     [[entry]]
     terrain = "stairs_up"
     difficulty = [0.3, 0.6]
+    name = "stairs_heavy"  # results are by entry name (default: the terrain)
     [entry.config.randomization.terms]   # any EnvConfig overrides
     mass = [1.2, 1.2]
 """
@@ -127,6 +128,11 @@ def load_suite(name_or_path: str) -> dict:
             raise ValueError(f"{p}: entry {k} has no terrain")
         e.setdefault("difficulty", [0.0, 1.0])
         e.setdefault("config", {})
+        e.setdefault("name", e["terrain"])  # results are summarised by entry name
+    names = [e["name"] for e in suite["entry"]]
+    for name in set(names):
+        if names.count(name) > 1:
+            raise ValueError(f"{p}: {names.count(name)} entries are named {name!r}: give each a distinct name = \"...\"")
     suite.setdefault("name", p.stem)
     suite.setdefault("seed", 0)
     suite.setdefault("episodes", 10)
@@ -145,7 +151,7 @@ def _run_entry(args) -> list[dict]:
             record_video = idx in video_set
             rec = run_episode(env, policy, seed, trace=True)
             rec["episode"] = idx
-            rec["entry"] = entry["terrain"]
+            rec["entry"] = entry["name"]
             if record_video:
                 from ..sim.recorder import write_mp4
 

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from flipperctl.policies.baseline import BaselineController
 from flipperctl.policies.evaluation import evaluate, load_suite, markdown_table, run_episode
@@ -51,3 +52,15 @@ def test_suite_file_runs_and_reports_per_episode_records_and_summary(tmp_path):
     assert result["episodes"][2]["randomization"]["mass"] == 1.2
     assert "| flat | 2 | 100% |" in markdown_table(result)
     json.dumps({k: v for k, v in result.items() if k != "episodes"})
+
+
+def test_suite_entries_of_one_terrain_need_distinct_names(tmp_path):
+    entry = '[[entry]]\nterrain = "mixed"\ndifficulty = [{lo}, 1.0]\n'
+    twice = tmp_path / "twice.toml"
+    twice.write_text(entry.format(lo=0.0) + entry.format(lo=0.8))
+    with pytest.raises(ValueError, match="2 entries are named 'mixed'"):
+        load_suite(str(twice))
+    named = tmp_path / "named.toml"
+    named.write_text(entry.format(lo=0.0) + entry.format(lo=0.8) + 'name = "mixed_top"\n')
+    assert [e["name"] for e in load_suite(str(named))["entry"]] == ["mixed", "mixed_top"]
+    assert [e["name"] for e in load_suite("select")["entry"]] == ["mixed", "mixed_top"]
