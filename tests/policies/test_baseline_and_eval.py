@@ -64,3 +64,21 @@ def test_suite_entries_of_one_terrain_need_distinct_names(tmp_path):
     named.write_text(entry.format(lo=0.0) + entry.format(lo=0.8) + 'name = "mixed_top"\n')
     assert [e["name"] for e in load_suite(str(named))["entry"]] == ["mixed", "mixed_top"]
     assert [e["name"] for e in load_suite("select")["entry"]] == ["mixed", "mixed_top"]
+
+
+def test_headroom_counts_episodes_an_offset_of_the_baseline_wins_back(tmp_path):
+    from flipperctl.tools import headroom
+
+    entry = {"name": "step_up", "terrain": "step_up", "difficulty": [1.0, 1.0], "config": {}}
+    zero = headroom._tries((entry, 7, [[0.0] * 5], 0.4))  # a zero offset is the baseline itself
+    assert zero == {"seed": 7, "baseline": False, "crossed_by": []}, "the baseline was expected to fail a 0.5 m step"
+    suite = tmp_path / "one.toml"
+    suite.write_text('seed = 7\nepisodes = 1\n[[entry]]\nterrain = "step_up"\ndifficulty = [1.0, 1.0]\n')
+    out = tmp_path / "headroom.json"
+    assert headroom.main(["--suite", str(suite), "--entry", "step_up", "--tries", "2", "--workers", "1", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    s, (ep,) = result["summary"], result["episodes"]
+    assert s["baseline_failures"] == 1 and len(result["offsets"]) == 2
+    assert s["won_back_by_an_offset"] == int(bool(ep["crossed_by"])) and set(ep["crossed_by"]) <= {0, 1}
+    with pytest.raises(SystemExit):
+        headroom.main(["--suite", str(suite), "--entry", "stairs_up"])
