@@ -74,7 +74,7 @@ def section(results: dict, suites: list[str], machine: str, seconds: float, argv
             cells += [f"{100 * m['success_rate']:.0f}% ({m['episodes']})", f"{100 * r['success_rate']:.0f}% ({r['episodes']})"]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "Success rate (episodes in brackets). `mixed` is the suite's mixed-course entry (the targets' figure); "
-              "`all entries` adds the single-terrain entries. Suites: policies/suites/*.toml; per-episode records, "
+              "`all entries` adds the suite's other entries (single terrains; in `select`, the mixed course at its top difficulties). Suites: policies/suites/*.toml; per-episode records, "
               "tables and plots in the --out folder.", ""]
     for name, by_suite in results.items():
         for s in suites:
