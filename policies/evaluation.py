@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import json
 import tomllib
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -129,10 +129,9 @@ def load_suite(name_or_path: str) -> dict:
         e.setdefault("difficulty", [0.0, 1.0])
         e.setdefault("config", {})
         e.setdefault("name", e["terrain"])  # results are summarised by entry name
-    names = [e["name"] for e in suite["entry"]]
-    for name in set(names):
-        if names.count(name) > 1:
-            raise ValueError(f"{p}: {names.count(name)} entries are named {name!r}: give each a distinct name = \"...\"")
+    for name, count in Counter(e["name"] for e in suite["entry"]).items():
+        if count > 1:
+            raise ValueError(f"{p}: {count} entries are named {name!r}: give each a distinct name = \"...\"")
     suite.setdefault("name", p.stem)
     suite.setdefault("seed", 0)
     suite.setdefault("episodes", 10)
@@ -176,18 +175,23 @@ def _replay_frames(env, policy, seed) -> list[np.ndarray]:
     return frames
 
 
+def suite_seeds(suite: dict, k: int, episodes: int | None = None, seed: int | None = None) -> list[int]:
+    """The episode seeds of entry ``k``: seed + 1000 k + i (``episodes`` and ``seed`` override the suite's)."""
+    base = suite["seed"] if seed is None else seed
+    n = episodes or suite["entry"][k].get("episodes", suite["episodes"])
+    return [base + 1000 * k + i for i in range(n)]
+
+
 def evaluate(policy_spec: str, suite: dict, episodes: int | None = None, seed: int | None = None, workers: int = 1, video: set[int] | None = None, video_dir: str | Path = ".") -> dict:
     """Run a suite; returns {"suite", "policy", "episodes": [...], "summary": {...}}."""
     video = video or set()
-    base = suite["seed"] if seed is None else seed
     jobs = []
     idx = 0
     for k, entry in enumerate(suite["entry"]):
-        n = episodes or entry.get("episodes", suite["episodes"])
-        seeds = []
-        for i in range(n):
-            seeds.append((idx, base + 1000 * k + i))
-            idx += 1
+        entry_seeds = suite_seeds(suite, k, episodes, seed)
+        n = len(entry_seeds)
+        seeds = list(zip(range(idx, idx + n), entry_seeds))
+        idx += n
         # Split entries into chunks so that workers share the load.
         chunk = max(1, -(-n // max(1, workers)))
         for j in range(0, n, chunk):

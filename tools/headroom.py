@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..policies.evaluation import load_suite, make_eval_env, resolve_policy, run_episode
+from ..onboard import ActionSpec
+from ..policies.evaluation import load_suite, make_eval_env, resolve_policy, run_episode, suite_seeds
 from ..policies.residual import DEFAULT_SCALE, combine
 
 
@@ -64,9 +65,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"suite {suite['name']!r} has no entry {args.entry!r}; it has {', '.join(names)}")
     k = names.index(args.entry)
     entry = suite["entry"][k]
-    n = int(entry.get("episodes", suite["episodes"]))
-    seeds = [suite["seed"] + 1000 * k + i for i in range(n)]  # as policies.evaluation.evaluate
-    offsets = np.random.default_rng(args.seed).uniform(-1.0, 1.0, size=(args.tries, 5)).tolist()
+    seeds = suite_seeds(suite, k)
+    n = len(seeds)
+    offsets = np.random.default_rng(args.seed).uniform(-1.0, 1.0, size=(args.tries, ActionSpec().size)).tolist()
     t0 = time.time()
     with ProcessPoolExecutor(args.workers) as pool:
         results = list(pool.map(_tries, [(entry, s, offsets, args.scale) for s in seeds]))
