@@ -156,10 +156,10 @@ def train(
     """Train (or continue) one run; returns a summary dict."""
     import torch
     from stable_baselines3 import A2C, TD3
-    from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
+    from .exploration import make_action_noise
     from .callbacks import ActorWarmupCallback, HeldOutEvalCallback, RewardTermLogger, TimeLimitCallback, VecCheckpointCallback
 
     torch.set_num_threads(1)  # two cores: env workers and the learner share them
@@ -189,9 +189,12 @@ def train(
         else:
             venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0, gamma=gamma)
 
+    correlation_steps = int(hp.pop("action_noise_correlation_steps", 1))
     if "action_noise_sigma" in hp:
         sigma = float(hp.pop("action_noise_sigma"))
-        hp["action_noise"] = NormalActionNoise(np.zeros(5), sigma * np.ones(5))
+        hp["action_noise"] = make_action_noise(sigma, correlation_steps, size=venv.action_space.shape[0])
+    elif correlation_steps != 1:
+        raise ValueError("action_noise_correlation_steps needs action_noise_sigma")
     policy_kwargs = hp.pop("policy_kwargs", {})
     if latest is not None:
         model = algo_cls.load(str(latest[0]), env=venv, device="cpu", tensorboard_log=str(out / "tb"))

@@ -201,3 +201,28 @@ def test_train_env_kwargs_reach_only_the_training_envs(tmp_path, monkeypatch):
     env = gym.make("Flipper-Mixed-v0", **seen["train"][0])
     difficulties = [env.reset(seed=s)[1]["difficulty"] for s in range(5)]
     assert all(0.9 <= d <= 1.0 for d in difficulties)
+
+
+def test_correlated_action_noise_has_the_asked_std_and_correlation_time():
+    import numpy as np
+
+    from flipperctl.policies.exploration import StationaryOUNoise, make_action_noise
+
+    np.random.seed(0)
+    white = make_action_noise(0.3, 1, size=5)
+    ou = make_action_noise(0.3, 50, size=5)
+    assert isinstance(ou, StationaryOUNoise) and not isinstance(white, StationaryOUNoise)
+    for noise, lag1 in ((white, 0.0), (ou, 1.0 - 1.0 / 50)):
+        chains = []
+        for _ in range(40):  # episodes: reset starts each at a stationary draw
+            noise.reset()
+            chains.append(np.array([noise() for _ in range(250)]))
+        x = np.concatenate(chains)
+        assert abs(x.std() - 0.3) < 0.03
+        first = np.array([c[0] for c in chains])
+        assert abs(first.std() - 0.3) < 0.1  # the first step is explored too, not zero
+        a = np.concatenate([c[:-1] for c in chains]).ravel()
+        b = np.concatenate([c[1:] for c in chains]).ravel()
+        assert abs(np.corrcoef(a, b)[0, 1] - lag1) < 0.05
+    with pytest.raises(ValueError, match="correlation_steps"):
+        make_action_noise(0.3, 0)
