@@ -76,6 +76,9 @@ class NodeConfig:
         return {**dict(zip(FLIPPER_NAMES, self.flippers)), **dict(zip(TRACK_NAMES, self.tracks))}
 
 
+POLICY_RUNNERS = ("process", "thread")
+
+
 @dataclass(frozen=True)
 class TimingConfig:
     """Rates and timeouts.  Defaults: 100 Hz bus cycle, 20 Hz policy, 100 ms heartbeats."""
@@ -92,6 +95,12 @@ class TimingConfig:
     bring_up_timeout: float = 2.0  # s for NMT, heartbeats and enabling the drives
     sdo_timeout: float = 0.3  # s per SDO response
     spin: float = 0.0004  # s: busy-wait this long before each cycle instead of sleeping
+    # Where a real-time controller runs the policy (lockstep runs call it in the cycle):
+    # "process" (a process of its own, normal scheduling: however long it computes, it
+    # never holds the cycle's GIL and the kernel preempts it for the cycle) or "thread"
+    # (no start-up cost, but a CPU-bound pure-Python policy takes the GIL from the cycle:
+    # a policy busy for 60 ms per call made 247 of 2500 cycles overrun).
+    policy_runner: str = "process"
 
     def validate(self) -> None:
         for name in ("cycle_hz", "control_hz", "heartbeat_period", "heartbeat_timeout", "tpdo_wait", "bring_up_timeout", "sdo_timeout"):
@@ -106,6 +115,7 @@ class TimingConfig:
         _check(isinstance(self.velocity_tpdo_every, int) and 1 <= self.velocity_tpdo_every <= 240, "timing.velocity_tpdo_every", f"must be an int in [1, 240] (a synchronous transmission type), got {self.velocity_tpdo_every!r}")
         _check(self.tpdo_wait < 0.8 / self.cycle_hz, "timing.tpdo_wait", f"must be well inside one cycle ({1.0 / self.cycle_hz} s), got {self.tpdo_wait}")
         _check(0.0 <= self.spin < 0.5 / self.cycle_hz, "timing.spin", f"must be in [0, half a cycle), got {self.spin}")
+        _check(self.policy_runner in POLICY_RUNNERS, "timing.policy_runner", f"must be one of {', '.join(POLICY_RUNNERS)}, got {self.policy_runner!r}")
 
     @property
     def period(self) -> float:

@@ -15,7 +15,11 @@ One cycle (SDO never, PDOs only)::
     SYNC -> wait for the TPDOs -> read -> supervise -> set-points
     (onboard.FlipperTrajectory) -> safety limits -> RPDOs -> every n-th cycle:
     estimate (onboard.StateEstimator), observe (onboard.ObservationBuilder),
-    policy, action mapping -> new trajectory targets (used from the next cycle)
+    hand the observation to the policy, which runs beside the cycle, in a
+    process of its own (timing.policy_runner; policy.ProcessPolicyRunner); the
+    first cycle that finds its answer maps it to new trajectory targets. A policy that takes longer than a control period delays
+    its targets and skips control steps (counted), never the cycle. In lockstep
+    (``realtime=False``) the policy runs inside the cycle.
 
 Usage::
 
@@ -50,7 +54,7 @@ from .config import HardwareConfig
 from .devices import Device, Drive, Imu
 from .errors import BringUpError, BusError, HardwareConfigError, LifecycleError
 from .perception import FlatPerception, NoPerception, PerceptionSource
-from .policy import HoldPolicy, Policy
+from .policy import HoldPolicy, Policy, PolicyRunner, ProcessPolicyRunner, make_policy_runner
 from .safety import STOPPED, SafetyState, SafetySupervisor
 from .telemetry import TelemetryWriter
 from .timing import RateScheduler, TimingStats
@@ -181,13 +185,17 @@ class FlipperController:
         self.operator = HeadingHoldOperator(speed, heading_gain, robot=self.robot)
         self.supervisor = SafetySupervisor(config)
         self.realtime = realtime
+        # Made at configure() (a policy process starts with the bus), kept after clean-up for its counts.
+        self._runner: PolicyRunner | ProcessPolicyRunner | None = None
+        self._arm_count = 0  # tags policy calls: an answer from before a stop is never used after it
         self.can_log_path = Path(can_log) if can_log else None
         self.telemetry_path = Path(telemetry) if telemetry else None
         self.lifecycle = Lifecycle.UNCONFIGURED
         self.timing = TimingStats(t.period)
         self.stats = RxStats()
         self.cycle_index = 0
-        self.policy_steps = 0
+        self.policy_steps = 0  # observations handed to the policy
+        self.policy_answers = 0  # of their answers, those mapped to targets
         self.perception_missing = 0
         self.reading = SensorReading()
         self.estimate = EstimatedState()
@@ -232,6 +240,7 @@ class FlipperController:
         """Bus up and every node set up by SDO; ends with the nodes OPERATIONAL."""
         self._require(Lifecycle.UNCONFIGURED)
         cfg = self.config
+        self._runner = make_policy_runner(self.policy, cfg.timing.policy_runner if self.realtime else "cycle")
         self.drives, self.imu = {}, None
         own = cfg.bus.receive_own_messages or self.can_log_path is not None
         bus = open_bus(cfg.bus, own)
@@ -356,6 +365,7 @@ class FlipperController:
                 raise BringUpError("drives did not reach OPERATION ENABLED: " + ", ".join(f"{n}: {s}" for n, s in states.items()), tuple(states))
             self._pace()
         self.cycle_index = 0
+        self._arm_count += 1
         self._policy_running = True
 
     def disarm(self, reason: str = "disarm requested") -> None:
@@ -426,6 +436,8 @@ class FlipperController:
         self._set_lifecycle(Lifecycle.FINALIZED)
 
     def _close(self) -> None:
+        if self._runner is not None:
+            self._runner.close()
         if self._heartbeat_task is not None:
             self._heartbeat_task.stop()
             self._heartbeat_task = None
@@ -536,6 +548,7 @@ class FlipperController:
             if samples[name].state != p.OPERATION_ENABLED:
                 sup.drive_left_enabled(name, samples[name].state)
         state = sup.state
+        invalid = self._apply_policy_answer() if state == SafetyState.ARMED and self._policy_running else None
         # -- set-points and safety
         if state == SafetyState.ARMED:
             self._hold = None
@@ -592,16 +605,18 @@ class FlipperController:
         self.timing.starts.append(t0)
         # -- policy, every n-th cycle, after the write: off the TPDO-to-RPDO path.  Its
         # targets shape the set-points from the next cycle on (one cycle of latency,
-        # inside the simulator's randomised 0-40 ms).
+        # inside the simulator's randomised 0-40 ms), or later if it is slow.
         policy_step = self._policy_running and state == SafetyState.ARMED and self.cycle_index % self.decimation == 0
-        invalid = None
         if policy_step:
-            invalid = self._policy_step(r)
+            missing = self._policy_step(r)
+            invalid = invalid or missing or self._apply_policy_answer()  # in lockstep the answer is there
         if self._telemetry is not None:
             self._record(samples, invalid, policy_step)
         self.cycle_index += 1
 
     def _policy_step(self, r: SensorReading) -> str | None:
+        """Estimate, observe and hand the observation to the policy; returns why
+        there is no new action this step, if it is known now."""
         self.estimate = est = self.estimator.update(r)
         heightmap = None
         if not self.builder.blind:
@@ -611,18 +626,29 @@ class FlipperController:
                 return "no heightmap"
         obs = self.builder.build(est, self.operator.speed, self.action, heightmap)
         self.last_observation = obs
-        try:
-            raw = self.policy(obs)
-        except Exception as exc:  # noqa: BLE001 - a failing policy must not stop the loop
-            logger.error("policy raised %s: %s", type(exc).__name__, exc)
-            raw = None
+        assert self._runner is not None
+        if not self._runner.submit(obs, (self._arm_count, float(r.orientation_rpy[2]))):
+            return None  # the last call is still running: counted in its overruns; targets held
+        self.policy_steps += 1
+        return None
+
+    def _apply_policy_answer(self) -> str | None:
+        """Map a finished policy call to trajectory targets; returns the reason an
+        action was replaced (supervisor.sanitize_action), if it was."""
+        answer = self._runner.take() if self._runner is not None else None
+        if answer is None:
+            return None
+        (arm_count, yaw), raw, seconds = answer
+        self.timing.policy.append(seconds)
+        if arm_count != self._arm_count:
+            return None  # asked before a stop; the robot has been re-armed since
         action, invalid = self.supervisor.sanitize_action(raw, self.action)
         cmd = self.mapping.to_command(action)
         self.trajectory.set_target(cmd.targets)
         self.torque_limit = cmd.torque_limit
         self.action = action
-        self._track_request = self.operator.track_speeds(float(r.orientation_rpy[2]))
-        self.policy_steps += 1
+        self._track_request = self.operator.track_speeds(yaw)
+        self.policy_answers += 1
         return invalid
 
     _track_request: tuple[float, float] = (0.0, 0.0)
@@ -677,6 +703,8 @@ class FlipperController:
                 "emcy": [{"node": n, "code": f"0x{c:04X}", "description": d} for n, c, d in sup.emcy_received],
             },
             "policy_steps": self.policy_steps,
+            "policy_answers": self.policy_answers,
+            "policy_overruns": self._runner.overruns if self._runner is not None else 0,
             "perception_missing": self.perception_missing,
             "elapsed_s": elapsed,
             "can_log": str(self.can_log_path) if self.can_log_path else None,

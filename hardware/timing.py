@@ -57,6 +57,7 @@ class TimingStats:
     lateness: array = field(default_factory=lambda: array("d"))  # start - deadline
     latency: array = field(default_factory=lambda: array("d"))  # RPDOs sent - last TPDO received
     compute: array = field(default_factory=lambda: array("d"))  # cycle start -> RPDOs sent
+    policy: array = field(default_factory=lambda: array("d"))  # one policy call (its own thread when real-time)
     tpdo_timeouts: int = 0  # cycles whose TPDOs were not all in within timing.tpdo_wait
     overruns: int = 0
     skipped: int = 0
@@ -79,6 +80,8 @@ class TimingStats:
             "latency_p99_ms": pct(self.latency, 99),
             "latency_max_ms": float(np.max(self.latency) * 1e3) if len(self.latency) else float("nan"),
             "compute_p99_ms": pct(self.compute, 99),
+            "policy_p50_ms": pct(self.policy, 50),
+            "policy_p99_ms": pct(self.policy, 99),
             "overruns": self.overruns,
             "skipped_cycles": self.skipped,
             "tpdo_timeouts": self.tpdo_timeouts,

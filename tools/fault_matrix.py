@@ -45,7 +45,7 @@ class Scenario:
     names: tuple[str, ...] = ()  # words one safety message must contain (any of them)
     within: float | None = 0.3  # s from onset to the stop
     note: str = ""
-    counted: str | None = None  # the report counter that must show the fault: malformed, implausible, error_frames, invalid_actions, overruns
+    counted: str | None = None  # the report counter that must show the fault: malformed, implausible, error_frames, invalid_actions, policy_overruns
 
 
 def scenarios() -> list[Scenario]:
@@ -70,8 +70,9 @@ def scenarios() -> list[Scenario]:
         Scenario("freeze the IMU", "stop", f(freeze_node=10), names=("imu", "frozen")),
         Scenario("drop 50% for 1 s, then clear and re-arm", "recover", FaultSpec(start=ONSET, stop=ONSET + 1.0, drop=0.5, direction="both"),
                  names=("heartbeat", "stale"), note="the stop is latched; once the fault has cleared the operator resets the faults, re-arms, and the robot drives on to the goal"),
-        Scenario("slow policy (+60 ms per call)", "drive", None, policy_wrapper=lambda pol: SlowPolicy(pol, 0.06), counted="overruns",
-                 note="cycles overrun while the policy runs; set-points keep flowing from the trajectory"),
+        Scenario("slow policy (+60 ms per call)", "drive", None, policy_wrapper=lambda pol: SlowPolicy(pol, 0.06), counted="policy_overruns",
+                 note="the policy runs beside the cycle (its own thread, busy-waiting with the GIL): the cycle keeps its rate, "
+                      "control steps the policy is still busy at are skipped and counted, set-points keep flowing from the trajectory"),
         Scenario("policy returns NaN", "drive", None, policy_wrapper=lambda pol: NaNPolicy(pol, after=40), counted="invalid_actions",
                  note="each NaN action is replaced by a hold; the robot keeps its flippers and drives on"),
     ]
@@ -130,7 +131,7 @@ def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", 
         "implausible": sum(rec["report"].get("implausible_tpdos", {}).values()),
         "error_frames": frames["error_frames"],
         "invalid_actions": rec["report"]["safety"].get("invalid_actions", 0),
-        "overruns": rec["report"]["timing"].get("overruns") or 0,
+        "policy_overruns": rec["report"].get("policy_overruns") or 0,
     }
     if sc.counted:
         checks[f"{sc.counted} counted"] = counters[sc.counted] > 0
@@ -148,6 +149,7 @@ def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", 
         "implausible_tpdos": rec["report"].get("implausible_tpdos", {}),
         "invalid_actions": rec["report"]["safety"].get("invalid_actions", 0),
         "overruns": rec["report"]["timing"].get("overruns"),
+        "policy_overruns": rec["report"].get("policy_overruns"),
         "arm_refusals": rec.get("arm_refusals", []),
         "faults_applied": rec.get("faults", {}),
         "log": str(log),
@@ -170,8 +172,10 @@ def markdown(results: list[dict]) -> str:
             extra.append(f"{fr['error_frames']} error frames counted")
         if r["invalid_actions"]:
             extra.append(f"{r['invalid_actions']} invalid actions held")
+        if r.get("policy_overruns"):
+            extra.append(f"{r['policy_overruns']} policy overruns")
         if r["overruns"]:
-            extra.append(f"{r['overruns']} overruns")
+            extra.append(f"{r['overruns']} cycle overruns")
         if r.get("arm_refusals"):
             extra.append(f"re-arm refused {len(r['arm_refusals'])} times first ({r['arm_refusals'][0]})")
         if extra:

@@ -8,7 +8,7 @@ BENCHMARKS.md).
 import numpy as np
 import pytest
 
-from flipperctl.hardware.virtual.faults import FaultSpec, NaNPolicy
+from flipperctl.hardware.virtual.faults import FaultSpec, NaNPolicy, SlowPolicy
 from flipperctl.policies.evaluation import make_eval_env, resolve_policy, run_episode
 from flipperctl.robot import DEFAULT_ROBOT
 from flipperctl.tools.e2e import run_over_can
@@ -124,3 +124,15 @@ def test_agreement_section_names_the_shipped_policy_it_measured():
     text = section([result("nominal", "shipped"), result("shifted", "shipped")], "test machine", "--policy shipped")
     assert text.count("Policy `shipped`: policies/shipped/td3_mixed") == 1
     assert "Policy `" not in section([result("nominal", "out/my_policy")], "test machine", "--policy out/my_policy")
+
+
+def test_a_policy_slower_than_its_control_period_delays_its_targets_not_the_cycle():
+    # 60 ms per call, busy-waiting (holding its interpreter's GIL), at a 50 ms control period.
+    rec = run_over_can(POLICY, "flat", 0.0, 0, max_seconds=5.0, policy_wrapper=lambda p: SlowPolicy(p, 0.06), realtime=True)
+    report = rec["report"]
+    assert not rec["safety_stopped"], report["safety"]["events"]
+    assert report["policy_overruns"] > 0  # steps the policy was still busy at: skipped, counted
+    assert report["policy_answers"] >= report["policy_steps"] - 1 >= 20  # every call's answer was used
+    timing = report["timing"]
+    assert timing["overruns"] <= 0.05 * timing["cycles"], timing  # the 100 Hz cycle kept its rate
+    assert report["timing"]["policy_p50_ms"] >= 59.0
