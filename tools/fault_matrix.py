@@ -9,7 +9,8 @@ and the script checks it:
 - ``stop``: the supervisor brings every drive to a safe stop within
   ``within`` s of the fault's onset (3 heartbeat periods = 0.3 s by default),
   with a message naming ``names`` (a node or a reason);
-- ``drive``: the robot keeps driving and reaches the goal, no safety stop;
+- ``drive``: the robot keeps driving and reaches the goal, no safety stop (unless
+  random loss took two heartbeats of one node in a row: then a stop naming the heartbeat);
 - always: no flipper beyond its soft limits, and a complete CAN log (every
   frame the controller sent and received is in the log file).
 
@@ -52,7 +53,9 @@ def scenarios() -> list[Scenario]:
     f = lambda **kw: FaultSpec(start=ONSET, **kw)  # noqa: E731
     return [
         Scenario("no fault", "drive", f()),
-        Scenario("drop 1% of frames", "drive", f(drop=0.01, direction="both"), note="single losses are absorbed by the TPDO and heartbeat timeouts"),
+        Scenario("drop 1% of frames", "drive", f(drop=0.01, direction="both"),
+                 note="single losses are absorbed by the TPDO and heartbeat timeouts; in the ~1 run in 40 where two heartbeats "
+                      "of one node are lost in a row, that node is lost and the run must stop, naming the heartbeat"),
         Scenario("drop 10% of frames", "stop", f(drop=0.1, direction="both"), names=("heartbeat", "stale"), within=None,
                  note="two heartbeats or four TPDOs in a row are lost within seconds: stop, naming the node"),
         Scenario("drop 50% of frames", "stop", f(drop=0.5, direction="both"), names=("heartbeat", "stale")),
@@ -121,8 +124,13 @@ def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", 
         checks["re-armed after the fault cleared"] = rec["rearmed"] == 1
         checks["reached the goal"] = bool(rec["success"])
     elif sc.expect == "drive":
-        checks["no safety stop"] = not stops
-        checks["reached the goal"] = bool(rec["success"])
+        if rec.get("faults", {}).get("heartbeats_dropped_in_a_row", 0) >= 2:
+            # Random loss took two heartbeats of one node in a row: that node is lost (the
+            # heartbeat timeout tolerates one), and a stop naming the heartbeat is the right reaction.
+            checks["stop on two heartbeats lost in a row"] = bool(stops) and "heartbeat" in message
+        else:
+            checks["no safety stop"] = not stops
+            checks["reached the goal"] = bool(rec["success"])
     else:  # safe: either outcome, but a stop says which node
         if stops:
             checks["stop names the node"] = any(n in message for n in sc.names)
@@ -176,6 +184,8 @@ def markdown(results: list[dict]) -> str:
             extra.append(f"{r['policy_overruns']} policy overruns")
         if r["overruns"]:
             extra.append(f"{r['overruns']} cycle overruns")
+        if r["faults_applied"].get("heartbeats_dropped_in_a_row", 0) >= 2:
+            extra.append(f"{r['faults_applied']['heartbeats_dropped_in_a_row']} heartbeats of one node dropped in a row")
         if r.get("arm_refusals"):
             extra.append(f"re-arm refused {len(r['arm_refusals'])} times first ({r['arm_refusals'][0]})")
         if extra:

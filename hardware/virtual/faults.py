@@ -78,6 +78,9 @@ class FaultCounts:
     frozen: int = 0
     error_frames: int = 0
     per_direction: dict = field(default_factory=lambda: {"to_controller": 0, "to_devices": 0})
+    # The most heartbeats of one producer dropped in a row: 2 is a lost node
+    # (timing.heartbeat_timeout tolerates one), a stop is then the right reaction.
+    heartbeats_dropped_in_a_row: int = 0
 
 
 class FaultRelay:
@@ -96,6 +99,7 @@ class FaultRelay:
         self._frozen: dict[int, bytes] = {}
         self._t0 = 0.0
         self._seq = itertools.count()
+        self._heartbeat_run: dict[int, int] = {}  # producer -> heartbeats dropped since its last forwarded one
 
     # -- lifecycle ------------------------------------------------------------
     def start(self) -> "FaultRelay":
@@ -178,7 +182,11 @@ class FaultRelay:
             elif bytes(msg.data) != self._frozen[key]:
                 c.frozen += 1
             msg = _copy(msg, self._frozen[key])
-        if s.drop > 0 and self._u() < s.drop:
+        dropped = s.drop > 0 and self._u() < s.drop
+        if msg.arbitration_id & 0x780 == p.HEARTBEAT_BASE:
+            run = self._heartbeat_run[msg.arbitration_id] = self._heartbeat_run.get(msg.arbitration_id, 0) + 1 if dropped else 0
+            c.heartbeats_dropped_in_a_row = max(c.heartbeats_dropped_in_a_row, run)
+        if dropped:
             c.dropped += 1
             return []
         if s.delay > 0:
