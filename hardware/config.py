@@ -101,6 +101,11 @@ class TimingConfig:
     # (no start-up cost, but a CPU-bound pure-Python policy takes the GIL from the cycle:
     # a policy busy for 60 ms per call made 247 of 2500 cycles overrun).
     policy_runner: str = "process"
+    # s: how long a cycle waits, after its RPDOs, for the policy's answer. A policy that
+    # answers within it is used from the next cycle on (as if it ran in the cycle); a
+    # slower one from the cycle that finds its answer. Policy work never sits between
+    # the TPDOs and the RPDOs.
+    policy_wait: float = 0.003
 
     def validate(self) -> None:
         for name in ("cycle_hz", "control_hz", "heartbeat_period", "heartbeat_timeout", "tpdo_wait", "bring_up_timeout", "sdo_timeout"):
@@ -115,6 +120,7 @@ class TimingConfig:
         _check(isinstance(self.velocity_tpdo_every, int) and 1 <= self.velocity_tpdo_every <= 240, "timing.velocity_tpdo_every", f"must be an int in [1, 240] (a synchronous transmission type), got {self.velocity_tpdo_every!r}")
         _check(self.tpdo_wait < 0.8 / self.cycle_hz, "timing.tpdo_wait", f"must be well inside one cycle ({1.0 / self.cycle_hz} s), got {self.tpdo_wait}")
         _check(0.0 <= self.spin < 0.5 / self.cycle_hz, "timing.spin", f"must be in [0, half a cycle), got {self.spin}")
+        _check(0.0 <= self.policy_wait < 0.5 / self.cycle_hz, "timing.policy_wait", f"must be in [0, half a cycle), got {self.policy_wait}")
         _check(self.policy_runner in POLICY_RUNNERS, "timing.policy_runner", f"must be one of {', '.join(POLICY_RUNNERS)}, got {self.policy_runner!r}")
 
     @property

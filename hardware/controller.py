@@ -16,8 +16,9 @@ One cycle (SDO never, PDOs only)::
     (onboard.FlipperTrajectory) -> safety limits -> RPDOs -> every n-th cycle:
     estimate (onboard.StateEstimator), observe (onboard.ObservationBuilder),
     hand the observation to the policy, which runs beside the cycle, in a
-    process of its own (timing.policy_runner; policy.ProcessPolicyRunner); the
-    first cycle that finds its answer maps it to new trajectory targets. A policy that takes longer than a control period delays
+    process of its own (timing.policy_runner; policy.ProcessPolicyRunner), and
+    wait up to timing.policy_wait for its answer; the cycle that finds the answer
+    maps it to new trajectory targets, after its RPDOs. A policy that takes longer than a control period delays
     its targets and skips control steps (counted), never the cycle. In lockstep
     (``realtime=False``) the policy runs inside the cycle.
 
@@ -548,7 +549,6 @@ class FlipperController:
             if samples[name].state != p.OPERATION_ENABLED:
                 sup.drive_left_enabled(name, samples[name].state)
         state = sup.state
-        invalid = self._apply_policy_answer() if state == SafetyState.ARMED and self._policy_running else None
         # -- set-points and safety
         if state == SafetyState.ARMED:
             self._hold = None
@@ -607,9 +607,15 @@ class FlipperController:
         # targets shape the set-points from the next cycle on (one cycle of latency,
         # inside the simulator's randomised 0-40 ms), or later if it is slow.
         policy_step = self._policy_running and state == SafetyState.ARMED and self.cycle_index % self.decimation == 0
+        invalid = None
         if policy_step:
-            missing = self._policy_step(r)
-            invalid = invalid or missing or self._apply_policy_answer()  # in lockstep the answer is there
+            invalid = self._policy_step(r)
+            if invalid is None and self._runner is not None:
+                # A fast policy answers within timing.policy_wait and is used from the next
+                # cycle on, as if it ran here; a slower one is picked up by a later cycle.
+                self._runner.wait(t.policy_wait if self.realtime else None)
+        if self._policy_running and state == SafetyState.ARMED:
+            invalid = invalid or self._apply_policy_answer()
         if self._telemetry is not None:
             self._record(samples, invalid, policy_step)
         self.cycle_index += 1

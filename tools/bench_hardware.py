@@ -70,12 +70,14 @@ def run_once(duration: float = 60.0, rt_priority: int = 0, channel: str | None =
 
 def markdown(runs: list[dict[str, Any]], command: str) -> str:
     m = runs[0]["machine"]
+    loaded = m["loadavg_1m_at_start"] >= 0.75 * m["cpus"]
     lines = [
         SECTION, "",
         f"Command: `{command}`", "",
         f"Machine: {m['cpus']} cores, no GPU, Python {m['python']} ({m['platform']}); the virtual robot runs in the same "
-        "process (python-can `virtual` bus), so the drives' work shares the GIL with the controller's. "
-        f"Load average at start {m['loadavg_1m_at_start']} (RL training was running on the same cores).", "",
+        "process (python-can `virtual` bus), so the drives' work shares the GIL with the controller's; the policy runs "
+        "in a process of its own (timing.policy_runner). "
+        f"Load average at start {m['loadavg_1m_at_start']}" + (" (the machine was busy with other work)." if loaded else "."), "",
         "Controller at 100 Hz against the virtual robot in real-time mode, SweepPolicy (all flippers on a sine), tracks at "
         "0.25 m/s, 60 s. Jitter is |period - 10 ms|; latency is from the last TPDO received to the last RPDO sent; "
         "bus load of a 1 Mbit/s bus from the frame counts by length (111 bit times per 8-byte frame, 135 with worst-case "
@@ -89,9 +91,8 @@ def markdown(runs: list[dict[str, Any]], command: str) -> str:
             f"{r['latency_p50_ms']:.3f} / {r['latency_p99_ms']:.3f} / {r['latency_max_ms']:.2f} | {r['overruns']} | "
             f"{100 * r['load_nominal']:.1f} % / {100 * r['load_worst_case']:.1f} % | {'yes' if r['meets_targets'] else 'no'} |")
     lines += ["", "Targets: p99 jitter <= 0.5 ms, p99 TPDO-to-RPDO latency <= 2 ms, load <= 25 % (worst-case stuffing).",
-              "Where the rows differ, the difference is the OS scheduler handing the cores to other processes (the load "
-              "average exceeded the core count), not the loop's own work: the medians match. On the robot run the loop "
-              "under SCHED_FIFO (`flipper deploy --rt-priority 50`, needs CAP_SYS_NICE).",
+              "On the robot run the loop under SCHED_FIFO (`flipper deploy --rt-priority 50`, needs CAP_SYS_NICE): the kernel "
+              "then gives the cycle the core whenever it is runnable, ahead of other processes (the policy's included).",
               f"Frames per second: {runs[0]['bus_frames_per_s']:.0f} (by data length: {runs[0]['frames_by_length']}); "
               "TPDO2 (velocity, error code) on every 5th SYNC (timing.velocity_tpdo_every) keeps the worst case under 25 %.", ""]
     return "\n".join(lines)
