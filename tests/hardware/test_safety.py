@@ -263,3 +263,33 @@ def test_every_state_change_is_logged(robot, make_controller, caplog):
     assert len(transitions) == 3 and [e.state for e in transitions] == [SafetyState.ARMED, SafetyState.ESTOP, SafetyState.DISARMED]
     for e in transitions:
         assert any(f"{e.previous.value} -> {e.state.value}" in m for m in messages)
+
+
+def test_a_policy_answer_asked_before_a_stop_is_not_used_after_re_arming(robot, make_controller, config):
+    import dataclasses
+
+    from flipperctl.hardware.virtual.faults import SlowPolicy
+
+    cfg = dataclasses.replace(config, timing=dataclasses.replace(config.timing, policy_runner="thread"))
+    action = [0.4, 0.4, 0.4, 0.4, 1.0]
+    ctl = _armed(make_controller, SlowPolicy(ConstantPolicy(action), 0.3), cfg=cfg, realtime=True)
+
+    def cycles_while(cond, limit=300):
+        for _ in range(limit):
+            if not cond():
+                return
+            ctl.step()
+            time.sleep(0.01)
+        raise AssertionError("timed out")
+
+    ctl.step()  # a policy step: the call is running
+    assert ctl.policy_steps == 1 and ctl._runner.busy
+    ctl.estop("test")
+    cycles_while(lambda: ctl._runner.busy)  # its answer arrives while stopped
+    ctl.reset_faults()
+    ctl.arm()
+    held = ctl.action.copy()
+    ctl.step()  # takes the old answer: not used
+    assert ctl.policy_answers == 0 and np.array_equal(ctl.action, held)
+    cycles_while(lambda: ctl.policy_answers == 0)  # the call asked after re-arming is used
+    assert np.allclose(ctl.action, action)
