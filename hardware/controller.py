@@ -33,6 +33,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from enum import Enum
 from pathlib import Path
 from types import TracebackType
@@ -221,6 +222,8 @@ class FlipperController:
         self._fault_reset_phase = 0
         self._t0 = time.monotonic()
         self._sync_time = self._t0
+        # Send times of the last SYNCs (TPDO staleness counts SYNCs; 240 is the largest synchronous transmission type).
+        self._syncs: deque[float] = deque(maxlen=config.timing.tpdo_timeout_cycles * 240 + 1)
 
     # -- devices --------------------------------------------------------------
     @property
@@ -330,7 +333,7 @@ class FlipperController:
         deadline = time.monotonic() + self.config.timing.bring_up_timeout
         while True:
             self._cycle()
-            found = self.supervisor.problems(time.monotonic(), [d.health for d in self.devices], self._samples(), self._sync_time)
+            found = self.supervisor.problems(time.monotonic(), [d.health for d in self.devices], self._samples(), self._syncs)
             if not found:
                 break
             if time.monotonic() > deadline:
@@ -352,7 +355,7 @@ class FlipperController:
         self.supervisor.reset_tracks()
         self._enabled.clear()
         self._hold = None
-        found = self.supervisor.problems(time.monotonic(), [d.health for d in self.devices], self._samples(), self._sync_time)
+        found = self.supervisor.problems(time.monotonic(), [d.health for d in self.devices], self._samples(), self._syncs)
         self.supervisor.arm([f"{n}: {why}" for n, why in found])
         deadline = time.monotonic() + self.config.timing.bring_up_timeout
         while len(self._enabled) < len(self.drives):
@@ -516,6 +519,7 @@ class FlipperController:
         t0 = time.perf_counter()
         self._sync.begin(time.time())
         self._sync_time = time.monotonic()
+        self._syncs.append(self._sync_time)
         try:
             net.sync.transmit()
         except BusError as exc:
@@ -544,7 +548,7 @@ class FlipperController:
                 e = d.emcy.popleft()
                 emcy.append((d.name, e.code, p.describe_error(e.code)))
         sup = self.supervisor
-        sup.check(now, [d.health for d in self.devices], samples, emcy, self._sync_time)
+        sup.check(now, [d.health for d in self.devices], samples, emcy, self._syncs)
         for name in list(self._enabled):
             if samples[name].state != p.OPERATION_ENABLED:
                 sup.drive_left_enabled(name, samples[name].state)

@@ -88,7 +88,8 @@ class PolicyRunner:
     ``submit`` hands over one observation, or returns False while the previous
     call still runs (a policy overrun: that control step is skipped). ``take``
     returns the finished call, once, as ``(tag, action or None, seconds)``;
-    ``None`` as the action means the policy raised (logged). ``threaded=False``
+    ``None`` as the action means the policy raised (logged); an answer not taken
+    before a newer call finishes gives way to the newer one. ``threaded=False``
     calls the policy inside ``submit`` (lockstep runs: the result does not depend
     on thread timing).
     """
@@ -202,6 +203,7 @@ class ProcessPolicyRunner:
         self.overruns = 0
         self._tag: Any = None
         self._busy = False
+        self._ready: tuple[Any, np.ndarray | None, float] | None = None  # received, not taken yet
         self._dead_reported = False
         ctx = multiprocessing.get_context("spawn")
         self._conn, child = ctx.Pipe()
@@ -222,7 +224,22 @@ class ProcessPolicyRunner:
     def busy(self) -> bool:
         return self._busy
 
+    def _collect(self) -> None:
+        """Receive a finished call's answer, if there is one (the newest answer wins)."""
+        if not self._busy or not self._conn.poll():
+            return
+        self._busy = False
+        try:
+            raw, error, seconds = self._conn.recv()
+        except (EOFError, OSError):
+            self._report_dead()
+            raw, error, seconds = None, None, float("nan")
+        if error is not None:
+            logger.error("policy raised %s", error)
+        self._ready = (self._tag, raw, seconds)
+
     def submit(self, obs: np.ndarray, tag: Any = None) -> bool:
+        self._collect()  # a call that has just finished leaves the policy free
         if self._busy:
             self.overruns += 1
             return False
@@ -235,17 +252,9 @@ class ProcessPolicyRunner:
         return True
 
     def take(self) -> tuple[Any, np.ndarray | None, float] | None:
-        if not self._busy or not self._conn.poll():
-            return None
-        self._busy = False
-        try:
-            raw, error, seconds = self._conn.recv()
-        except (EOFError, OSError):
-            self._report_dead()
-            return (self._tag, None, float("nan"))
-        if error is not None:
-            logger.error("policy raised %s", error)
-        return (self._tag, raw, seconds)
+        self._collect()
+        answer, self._ready = self._ready, None
+        return answer
 
     def wait(self, timeout: float | None = None) -> bool:
         return not self._busy or self._conn.poll(timeout)

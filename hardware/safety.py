@@ -24,6 +24,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from enum import Enum
 
@@ -134,12 +135,17 @@ class SafetySupervisor:
                 self._transition(SafetyState.DISARMED, reason)
 
     # -- checks (every cycle) ---------------------------------------------------------
-    def problems(self, now: float, health: list[NodeHealth], drives: dict[str, DriveSample], sync_time: float | None = None) -> list[tuple[str, str]]:
+    def problems(self, now: float, health: list[NodeHealth], drives: dict[str, DriveSample], syncs: Sequence[float] | None = None) -> list[tuple[str, str]]:
         """What is wrong right now: [(node, reason)], empty when all is well.
 
-        TPDO ages count to ``sync_time`` (the last SYNC sent), not to ``now``: a TPDO
-        that answered the last SYNC is fresh however long the cycle waited for the others."""
-        ref = now if sync_time is None else sync_time
+        ``syncs``: the send times of the last SYNCs, the newest (this cycle's) last. A
+        synchronous TPDO is stale when it has answered none of the last
+        ``tpdo_timeout_cycles`` SYNCs it was due on before this one. Counted in SYNCs sent,
+        not in wall time: a TPDO that answered the last SYNC is fresh however long the
+        cycle waited for the others, and cycles the controller itself skipped (a loaded
+        machine) do not age a drive's data. At the nominal rate it is the same as an age
+        limit of tpdo_timeout_cycles TPDO periods (40 ms for TPDO1, 200 ms for TPDO2)."""
+        ref = now if not syncs else syncs[-1]
         t = self.config.timing
         out: list[tuple[str, str]] = []
         for h in health:
@@ -152,17 +158,18 @@ class SafetySupervisor:
                 out.append((h.name, f"NMT state 0x{h.nmt_state:02X}, not OPERATIONAL"))
             for cob, period in (h.tpdo_periods or {}).items():
                 last = (h.tpdo_times or {}).get(cob, -math.inf)
-                limit = max(t.tpdo_timeout_cycles * period, t.tpdo_timeout_cycles * t.period)
-                if ref - last > limit:
+                due = t.tpdo_timeout_cycles * max(1, round(period / t.period))  # SYNCs it had to answer
+                since = syncs[-(due + 1)] if syncs is not None and len(syncs) > due else ref - due * t.period
+                if last < since:
                     what = "never received" if math.isinf(last) else f"{(ref - last) * 1000:.0f} ms old"
-                    out.append((h.name, f"TPDO 0x{cob:03X} stale ({what}, timeout {limit * 1000:.0f} ms)"))
+                    out.append((h.name, f"TPDO 0x{cob:03X} stale ({what}; no answer to the last {due} SYNCs)"))
         for name, s in drives.items():
             if s.state == p.FAULT or s.state == p.FAULT_REACTION_ACTIVE:
                 out.append((name, f"drive in {s.state}"))
         return out
 
     def check(self, now: float, health: list[NodeHealth], drives: dict[str, DriveSample], emcy: list[tuple[str, int, str]],
-              sync_time: float | None = None) -> list[tuple[str, str]]:
+              syncs: Sequence[float] | None = None) -> list[tuple[str, str]]:
         """Act on EMCYs, faults and staleness; returns the current problems."""
         with self._lock:
             for node, code, desc in emcy:
@@ -171,7 +178,7 @@ class SafetySupervisor:
                     self.trip(SafetyState.FAULT, f"EMCY 0x{code:04X} ({desc})", node)
                 else:
                     logger.info("safety: %s cleared its error (EMCY 0x0000)", node)
-            found = self.problems(now, health, drives, sync_time)
+            found = self.problems(now, health, drives, syncs)
             if self._state == SafetyState.ARMED and found:
                 node, reason = found[0]
                 faulted = [(n, r) for n, r in found if r.startswith("drive in FAULT")]

@@ -20,10 +20,10 @@ def test_a_slow_call_is_answered_once_later_and_a_step_meanwhile_is_an_overrun(w
         assert runner.take() is None  # still computing: the cycle goes on without it
         assert not runner.submit(OBS, "second") and runner.overruns == 1
         assert runner.wait(10.0)
-        tag, action, seconds = runner.take()
+        assert runner.submit(OBS, "third")  # a finished call leaves the policy free, its answer taken or not
+        tag, action, seconds = runner.take()  # (the third call is still running)
         assert tag == "first" and np.allclose(action, ACTION) and seconds >= 0.29
         assert runner.take() is None  # answered once
-        assert runner.submit(OBS, "third")  # free again
     finally:
         runner.close()
 

@@ -115,6 +115,23 @@ def test_stale_tpdo_triggers_quick_stop(robot, make_controller):
     assert all(d.state == p.QUICK_STOP_ACTIVE for d in others)
 
 
+def test_cycles_the_controller_skipped_do_not_make_the_drives_data_stale(robot, make_controller):
+    ctl = _armed(make_controller, HoldPolicy())
+    for _ in range(20):
+        ctl.step()
+    time.sleep(0.15)  # no SYNC for 15 cycles (a loaded machine): no TPDO was due, none is missing
+    for _ in range(10):
+        ctl.step()
+    assert ctl.supervisor.state == SafetyState.ARMED, ctl.supervisor.events[-1]
+    robot.drive("front_right").pdos_muted = True  # a drive that stops answering is still caught, in SYNCs
+    for k in range(1, 8):
+        ctl.step()
+        if ctl.supervisor.state == SafetyState.QUICK_STOP:
+            break
+    assert ctl.supervisor.state == SafetyState.QUICK_STOP and "0x182 stale" in ctl.supervisor.events[-1].reason
+    assert k == 5  # TPDO1 unanswered on 4 SYNCs, stale at the 5th
+
+
 def test_drive_fault_stops_all_drives_and_reports_which_and_why(robot, make_controller):
     ctl = _armed(make_controller, ConstantPolicy([0.5, 0.5, 0.5, 0.5, 1.0]), speed=0.3)
     for _ in range(150):
