@@ -293,6 +293,9 @@ class VirtualDrive(VirtualNode):
     def setpoint(self) -> tuple[float, float, float]:
         """Act on the latched command; returns the plant set-point (position, velocity, torque limit)."""
         self.apply_latched()
+        # Each RPDO is one controller cycle: two since the last SYNC mean a SYNC was lost,
+        # and the newest target may cover two cycles' motion.
+        targets = self.frames_per_sync
         u, dt = self.units, self.period
         rated = u.rated_torque
         self._limit_active = False
@@ -300,7 +303,7 @@ class VirtualDrive(VirtualNode):
             if self._demand_pos is None:
                 self._demand_pos = self.position
             if self.mode == p.Mode.CYCLIC_SYNCHRONOUS_POSITION:
-                self._csp(dt)
+                self._csp(dt, targets)
             else:
                 self._csv(dt)
             limit = u.from_permille(max(0, self.max_torque))
@@ -320,7 +323,7 @@ class VirtualDrive(VirtualNode):
             self._brake_pos = self.position
         return self._brake_pos, 0.0, rated
 
-    def _csp(self, dt: float) -> None:
+    def _csp(self, dt: float, targets: int = 1) -> None:
         u = self.units
         target = self.target_position
         lo, hi = self._od(p.SOFTWARE_POSITION_LIMIT, 1), self._od(p.SOFTWARE_POSITION_LIMIT, 2)
@@ -337,8 +340,10 @@ class VirtualDrive(VirtualNode):
         else:
             # The speed limit applies to the motion since the last target received;
             # SYNCs can be lost too, so the drive's clock also counts the cycles.
+            # Counted three ways, the largest wins: SYNCs without a target (lost RPDOs),
+            # targets between two SYNCs (a lost SYNC), and the drive's clock (several lost).
             now = time.monotonic()
-            cycles = self._cycles_since_target
+            cycles = max(self._cycles_since_target, targets)
             if self._target_time is not None:
                 cycles = max(cycles, round((now - self._target_time) / dt))
             self._target_time = now

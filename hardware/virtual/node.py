@@ -50,6 +50,8 @@ class VirtualNode:
         self._rpdos: list[_Pdo] = []
         self._tpdos: list[_Pdo] = []
         self._latched: dict[int, bytes] = {}
+        self._rpdo_arrivals: dict[int, int] = {}  # synchronous RPDO frames per COB-ID since the last SYNC
+        self.frames_per_sync = 0  # at the last SYNC: the most frames one RPDO had sent since the one before
         self._operational = False
         self.heartbeat_muted = False
         self.pdos_muted = False
@@ -166,6 +168,7 @@ class VirtualNode:
                     return
                 if 1 <= pdo.transmission_type <= 240:
                     self._latched[can_id] = bytes(data)  # synchronous: acts on the next SYNC
+                    self._rpdo_arrivals[can_id] = self._rpdo_arrivals.get(can_id, 0) + 1
                 else:
                     self._apply_rpdo(pdo, bytes(data))
                 return
@@ -175,7 +178,10 @@ class VirtualNode:
             self.store(key[0], key[1], int(value))
 
     def apply_latched(self) -> None:
-        """SYNC: synchronous RPDOs received since the last SYNC take effect."""
+        """SYNC: synchronous RPDOs received since the last SYNC take effect (the newest
+        of each; two or more of one RPDO mean a SYNC between them was lost)."""
+        self.frames_per_sync = max(self._rpdo_arrivals.values(), default=0)
+        self._rpdo_arrivals.clear()
         if not self._latched:
             return
         for pdo in self._rpdos:

@@ -143,6 +143,29 @@ def test_a_lost_setpoint_is_not_a_jump_but_the_same_step_in_one_cycle_is(master,
     assert d.state == p.FAULT and d.faults[-1][0] == p.EMCY_REFERENCE_LIMIT
 
 
+def test_a_lost_sync_is_not_a_jump_whatever_the_drives_clock_says(master, robot):
+    # Two RPDOs arrive with no SYNC between them (it was lost): the second target covers
+    # two cycles' motion. Sent back to back, the drive's clock sees far less than two
+    # cycles, but two RPDO frames since the last SYNC mean two controller cycles.
+    net, nodes = master
+    n = nodes[1]
+    vmax = _flipper_vmax_counts()
+    n.sdo[p.MAX_PROFILE_VELOCITY].raw = vmax
+    _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
+    step = 9 * vmax // 1000  # counts per 10 ms cycle at 0.9x
+    target = n.tpdo_values[p.POSITION_ACTUAL]
+    n.rpdo_pointers[p.TARGET_POSITION].raw = target
+    n.rpdo[1].transmit()
+    _sync(net)
+    for _ in range(2):  # the SYNC between these two was lost
+        target += step
+        n.rpdo_pointers[p.TARGET_POSITION].raw = target
+        n.rpdo[1].transmit()
+    _sync(net)
+    d = robot.drive("front_left")
+    assert d.state == p.OPERATION_ENABLED, d.faults
+
+
 def test_track_overspeed_faults_and_fault_reset_needs_rising_edge(master, robot):
     net, nodes = master
     n = nodes[5]
