@@ -99,6 +99,9 @@ class VirtualDrive(VirtualNode):
         self._cycles_since_target = 1
         self._target_new = False
         self._target_time: float | None = None
+        # When the SYNC being acted on arrived (its frame's time stamp): the drive's clock
+        # for the jump check, not the time the virtual robot's thread got round to it.
+        self.sync_timestamp: float | None = None
         self._brake_pos: float | None = None
         self._consumer_last: float | None = None
         self._consumer_lost = False
@@ -342,7 +345,7 @@ class VirtualDrive(VirtualNode):
             # SYNCs can be lost too, so the drive's clock also counts the cycles.
             # Counted three ways, the largest wins: SYNCs without a target (lost RPDOs),
             # targets between two SYNCs (a lost SYNC), and the drive's clock (several lost).
-            now = time.monotonic()
+            now = self.sync_timestamp if self.sync_timestamp is not None else time.monotonic()
             cycles = max(self._cycles_since_target, targets)
             if self._target_time is not None:
                 cycles = max(cycles, round((now - self._target_time) / dt))

@@ -190,6 +190,7 @@ class VirtualRobot:
                 flipper_torque_limit=np.zeros(4), track_velocity=np.zeros(2),
             )
             for d in self.drives.values():
+                d.sync_timestamp = timestamp
                 pos, vel, limit = d.setpoint()
                 if d.kind == "flipper":
                     cmd.flipper_position[d.index] = pos
