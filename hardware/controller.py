@@ -18,9 +18,9 @@ One cycle (SDO never, PDOs only)::
     hand the observation to the policy, which runs beside the cycle, in a
     process of its own (timing.policy_runner; policy.ProcessPolicyRunner), and
     wait up to timing.policy_wait for its answer; the cycle that finds the answer
-    maps it to new trajectory targets, after its RPDOs. A policy that takes longer than a control period delays
-    its targets and skips control steps (counted), never the cycle. In lockstep
-    (``realtime=False``) the policy runs inside the cycle.
+    maps it to new trajectory targets, after its RPDOs. A policy that takes longer
+    than a control period delays its targets and skips control steps (counted),
+    never the cycle. In lockstep (``realtime=False``) the policy runs inside the cycle.
 
 Usage::
 
@@ -221,7 +221,6 @@ class FlipperController:
         self._hold: np.ndarray | None = None
         self._fault_reset_phase = 0
         self._t0 = time.monotonic()
-        self._sync_time = self._t0
         # Send times of the last SYNCs (TPDO staleness counts SYNCs; 240 is the largest synchronous transmission type).
         self._syncs: deque[float] = deque(maxlen=config.timing.tpdo_timeout_cycles * 240 + 1)
 
@@ -518,8 +517,7 @@ class FlipperController:
         t = self.config.timing
         t0 = time.perf_counter()
         self._sync.begin(time.time())
-        self._sync_time = time.monotonic()
-        self._syncs.append(self._sync_time)
+        self._syncs.append(time.monotonic())
         try:
             net.sync.transmit()
         except BusError as exc:
@@ -637,9 +635,9 @@ class FlipperController:
         obs = self.builder.build(est, self.operator.speed, self.action, heightmap)
         self.last_observation = obs
         assert self._runner is not None
-        if not self._runner.submit(obs, (self._arm_count, float(r.orientation_rpy[2]))):
-            return None  # the last call is still running: counted in its overruns; targets held
-        self.policy_steps += 1
+        # False while the last call still runs: the runner counts the overrun, the targets hold.
+        if self._runner.submit(obs, (self._arm_count, float(r.orientation_rpy[2]))):
+            self.policy_steps += 1
         return None
 
     def _apply_policy_answer(self) -> str | None:

@@ -106,13 +106,10 @@ class PolicyRunner:
         self._thread: threading.Thread | None = None
 
     def _call(self, obs: np.ndarray) -> tuple[np.ndarray | None, float]:
-        t0 = time.perf_counter()
-        try:
-            raw = self.policy(obs)
-        except Exception as exc:  # noqa: BLE001 - a failing policy must not stop the loop
-            logger.error("policy raised %s: %s", type(exc).__name__, exc)
-            raw = None
-        return raw, time.perf_counter() - t0
+        raw, error, seconds = _call_policy(self.policy, obs)
+        if error is not None:
+            logger.error("policy raised %s", error)
+        return raw, seconds
 
     @property
     def busy(self) -> bool:
@@ -169,6 +166,16 @@ class PolicyRunner:
                     return
 
 
+def _call_policy(policy: Policy, obs: np.ndarray) -> tuple[np.ndarray | None, str | None, float]:
+    """One call: (action, None, seconds), or (None, the exception, seconds) if the policy raised."""
+    t0 = time.perf_counter()
+    try:
+        raw, error = policy(obs), None
+    except Exception as exc:  # noqa: BLE001 - a failing policy must not stop the loop; the cycle holds
+        raw, error = None, f"{type(exc).__name__}: {exc}"
+    return raw, error, time.perf_counter() - t0
+
+
 def _serve(conn: Any, policy: Policy) -> None:
     """The policy process: answer observations until told to stop (None) or orphaned."""
     try:  # under SCHED_FIFO the parent's policy is inherited: give it up, the cycle must preempt us
@@ -183,12 +190,7 @@ def _serve(conn: Any, policy: Policy) -> None:
             return
         if obs is None:
             return
-        t0 = time.perf_counter()
-        try:
-            raw, error = np.asarray(policy(obs), dtype=np.float32), None
-        except Exception as exc:  # noqa: BLE001 - reported to the controller, which holds
-            raw, error = None, f"{type(exc).__name__}: {exc}"
-        conn.send((raw, error, time.perf_counter() - t0))
+        conn.send(_call_policy(policy, obs))
 
 
 class ProcessPolicyRunner:
@@ -199,7 +201,6 @@ class ProcessPolicyRunner:
     policy object is pickled into it; its answers cost a pipe round trip."""
 
     def __init__(self, policy: Policy, start_timeout: float = 60.0) -> None:
-        self.policy = policy
         self.overruns = 0
         self._tag: Any = None
         self._busy = False

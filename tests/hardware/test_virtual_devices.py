@@ -112,21 +112,30 @@ def test_position_jump_faults(master, robot):
     assert robot.drive("front_left").faults[-1][0] == p.EMCY_REFERENCE_LIMIT
 
 
+def _csp_steps_at_09x(net, n) -> tuple[int, int]:
+    """Node ``n`` enabled in CSP with the flipper's speed limit; returns (counts per
+    10 ms cycle at 0.9x that limit, its actual position)."""
+    vmax = _flipper_vmax_counts()
+    n.sdo[p.MAX_PROFILE_VELOCITY].raw = vmax
+    _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
+    return 9 * vmax // 1000, n.tpdo_values[p.POSITION_ACTUAL]
+
+
+def _send_target(n, target: int) -> None:
+    n.rpdo_pointers[p.TARGET_POSITION].raw = target
+    n.rpdo[1].transmit()
+
+
 def test_a_lost_setpoint_is_not_a_jump_but_the_same_step_in_one_cycle_is(master, robot):
     # 0.9x the speed limit per cycle; after a cycle without an RPDO (lost on the bus)
     # the next target covers two cycles' motion: within the limit over the time since
     # the last target, so no fault. The same step in one cycle is 1.8x: a fault.
     net, nodes = master
     n = nodes[1]
-    vmax = _flipper_vmax_counts()
-    n.sdo[p.MAX_PROFILE_VELOCITY].raw = vmax
-    _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
-    step = 9 * vmax // 1000  # counts per 10 ms cycle at 0.9x
-    target = n.tpdo_values[p.POSITION_ACTUAL]
+    step, target = _csp_steps_at_09x(net, n)
 
     def send(t: int) -> None:
-        n.rpdo_pointers[p.TARGET_POSITION].raw = t
-        n.rpdo[1].transmit()
+        _send_target(n, t)
         _sync(net)
 
     for _ in range(3):
@@ -149,18 +158,12 @@ def test_a_lost_sync_is_not_a_jump_whatever_the_drives_clock_says(master, robot)
     # cycles, but two RPDO frames since the last SYNC mean two controller cycles.
     net, nodes = master
     n = nodes[1]
-    vmax = _flipper_vmax_counts()
-    n.sdo[p.MAX_PROFILE_VELOCITY].raw = vmax
-    _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
-    step = 9 * vmax // 1000  # counts per 10 ms cycle at 0.9x
-    target = n.tpdo_values[p.POSITION_ACTUAL]
-    n.rpdo_pointers[p.TARGET_POSITION].raw = target
-    n.rpdo[1].transmit()
+    step, target = _csp_steps_at_09x(net, n)
+    _send_target(n, target)
     _sync(net)
     for _ in range(2):  # the SYNC between these two was lost
         target += step
-        n.rpdo_pointers[p.TARGET_POSITION].raw = target
-        n.rpdo[1].transmit()
+        _send_target(n, target)
     _sync(net)
     d = robot.drive("front_left")
     assert d.state == p.OPERATION_ENABLED, d.faults
