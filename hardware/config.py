@@ -168,6 +168,11 @@ class SafetyConfig:
     # reading, not a corrupted frame, so only values beyond full scale are implausible.
     accel_range: float = ACCEL_FULL_SCALE  # m/s^2
     velocity_margin: float = 5.0  # x max flipper / track speed: a velocity reading is garbage
+    # ... unless the drive's own position readings moved that fast: a flipper whose torque
+    # limit gives way under an impact is back-driven faster than it can drive itself (the
+    # simulator read 4-17 rad/s at stair edges, limit 4 rad/s, and stopped on a stale TPDO2).
+    # Beyond this many times the fastest change of the last positions it is garbage again.
+    velocity_consistency: float = 2.0
     # Seconds the drives hold still (tracks stopped) before voltage is removed on deactivate.
     stop_hold_time: float = 0.3
     # This many IMU samples in a row with bit-identical gyro and accelerometer payloads
@@ -178,7 +183,7 @@ class SafetyConfig:
         for name in ("action_tolerance", "position_margin", "gyro_range", "accel_range", "stop_hold_time"):
             _finite_positive(getattr(self, name), f"safety.{name}")
         _check(isinstance(self.imu_freeze_samples, int) and self.imu_freeze_samples >= 0, "safety.imu_freeze_samples", f"must be an int >= 0, got {self.imu_freeze_samples!r}")
-        for name in ("torque_margin", "velocity_margin"):
+        for name in ("torque_margin", "velocity_margin", "velocity_consistency"):
             value = getattr(self, name)
             _check(isinstance(value, (int, float)) and math.isfinite(value) and value >= 1.0, f"safety.{name}", f"must be >= 1, got {value!r}")
 

@@ -10,6 +10,7 @@ would implement only the hooks.  The canopen backends do SDO only in
 from __future__ import annotations
 
 import abc
+import itertools
 import logging
 import math
 import struct
@@ -206,6 +207,8 @@ class Drive(CanopenDevice):
         self._limits = _plausible(config.robot, config.safety, kind)
         self._latest1: tuple[int, str, float, float, float] = (0, p.UNKNOWN, 0.0, 0.0, -math.inf)
         self._latest2: tuple[float, int, float] = (0.0, 0, -math.inf)
+        # Positions of the last TPDO1s (receive thread), to judge a velocity reading by.
+        self._recent_positions: deque[float] = deque(maxlen=config.timing.velocity_tpdo_every + 1)
 
     def configure(self) -> None:
         r, t = self.config.robot, self.config.timing
@@ -259,15 +262,26 @@ class Drive(CanopenDevice):
             if state == p.UNKNOWN or not lo <= pos <= hi or abs(tq) > self.config.safety.torque_margin * self.units.rated_torque:
                 return False
             self._latest1 = (sw, state, pos, tq, now)
+            self._recent_positions.append(pos)
             return True
         if cob_id == self._tpdo2.cob_id:
             v = dict(zip(self._rx2_keys, self._rx2.unpack_from(data)))
             vel = self.units.from_counts(v.get(p.VELOCITY_ACTUAL, 0))
-            if abs(vel) > self._limits[2]:
+            if abs(vel) > self.velocity_limit():
                 return False
             self._latest2 = (vel, int(v.get(p.ERROR_CODE, 0)), now)
             return True
         return False
+
+    def velocity_limit(self) -> float:
+        """The largest |velocity| reading that is plausible now: ``velocity_margin`` x the
+        rated speed, or, if the drive's positions moved faster than that over the last
+        TPDO2 period (a back-driven flipper), ``velocity_consistency`` x their fastest
+        change per SYNC.  A lost TPDO1 makes one change span two SYNCs: more lenient, never
+        a false drop."""
+        q = self._recent_positions
+        fastest = max((abs(b - a) for a, b in zip(q, itertools.islice(q, 1, None))), default=0.0) * self.config.timing.cycle_hz
+        return max(self._limits[2], self.config.safety.velocity_consistency * fastest)
 
     # -- cycle: read ------------------------------------------------------------
     def read(self) -> DriveSample:

@@ -7,6 +7,7 @@ import threading
 import time
 
 import can
+import pytest
 import numpy as np
 
 from flipperctl.hardware import ConstantPolicy, SafetyState
@@ -184,3 +185,37 @@ def test_a_saturated_accelerometer_is_a_reading_not_garbage(robot, make_controll
     ctl.step()
     assert ctl.imu.implausible == 1
 
+
+
+def _tpdo(drive, pdo: str, **values) -> tuple[int, bytes]:
+    """(COB-ID, payload) of a drive's TPDO1 or TPDO2 carrying these values (SI units)."""
+    layout, keys, cob = (drive._rx1, drive._rx1_keys, drive._tpdo1.cob_id) if pdo == "tpdo1" else (drive._rx2, drive._rx2_keys, drive._tpdo2.cob_id)
+    raw = {p.STATUSWORD: 0x1237, p.POSITION_ACTUAL: drive.units.to_counts(values.get("position", 0.0)),
+           p.VELOCITY_ACTUAL: drive.units.to_counts(values.get("velocity", 0.0))}
+    return cob, layout.pack(*(raw.get(k, 0) for k in keys))
+
+
+def test_a_back_driven_flipper_velocity_is_a_reading_when_its_positions_agree(robot, make_controller):
+    # A flipper whose torque limit gives way at a stair edge moved 0.13 rad in one 10 ms
+    # step in the simulator: 13 rad/s, 16x its own top speed. Its positions show that
+    # motion, so the velocity reading is plausible; the same reading with still positions
+    # is garbage. Dropping the first kind made TPDO2 stale and stopped the robot.
+    ctl = make_controller(ConstantPolicy([0.0, 0.0, 0.0, 0.0, 1.0]))
+    ctl.configure()
+    drive = ctl.drives["front_right"]
+    rated = ctl.config.safety.velocity_margin * ctl.config.robot.flipper.max_velocity
+    assert drive.velocity_limit() == rated  # no positions yet: the rated bound alone
+
+    def feed(positions, velocity):
+        for q in positions:
+            drive._accept(*_tpdo(drive, "tpdo1", position=q), 0.0)
+        return drive._accept(*_tpdo(drive, "tpdo2", velocity=velocity), 0.0)
+
+    still = [-1.0] * 6
+    bounced = [-1.005, -1.005, -0.874, -0.883, -0.949, -0.988]  # the simulator's readings, one per SYNC
+    assert not feed(still, 13.1)
+    assert feed(still, 0.95 * rated)  # within the rated bound, whatever the positions
+    assert feed(bounced, 13.1) and feed(bounced, -13.1)
+    assert drive.velocity_limit() == pytest.approx(2.0 * 13.1, rel=0.01)
+    assert not feed(bounced, 30.0)  # beyond twice the fastest position change: garbage again
+    assert not feed(still, 13.1)  # the bounce has left the window
