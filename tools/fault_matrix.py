@@ -74,7 +74,7 @@ def scenarios() -> list[Scenario]:
         Scenario("drop 50% for 1 s, then clear and re-arm", "recover", FaultSpec(start=ONSET, stop=ONSET + 1.0, drop=0.5, direction="both"),
                  names=("heartbeat", "stale"), note="the stop is latched; once the fault has cleared the operator resets the faults, re-arms, and the robot drives on to the goal"),
         Scenario("slow policy (+60 ms per call)", "drive", None, policy_wrapper=lambda pol: SlowPolicy(pol, 0.06), counted="policy_overruns",
-                 note="the policy runs beside the cycle (its own thread, busy-waiting with the GIL): the cycle keeps its rate, "
+                 note="the policy runs beside the cycle (a process of its own, busy-waiting 60 ms per call): the cycle keeps its rate, "
                       "control steps the policy is still busy at are skipped and counted, set-points keep flowing from the trajectory"),
         Scenario("policy returns NaN", "drive", None, policy_wrapper=lambda pol: NaNPolicy(pol, after=40), counted="invalid_actions",
                  note="each NaN action is replaced by a hold; the robot keeps its flippers and drives on"),

@@ -223,7 +223,7 @@ def _copy(msg: can.Message, data: bytes) -> can.Message:
 
 
 class SlowPolicy:
-    """A policy that takes ``seconds`` longer on every call (cycle overruns)."""
+    """A policy that busy-waits ``seconds`` longer on every call (a slow policy must not hold up the cycle)."""
 
     def __init__(self, policy, seconds: float) -> None:
         self.policy = policy
