@@ -277,8 +277,10 @@ class Drive(CanopenDevice):
         """The largest |velocity| reading that is plausible now: ``velocity_margin`` x the
         rated speed, or, if the drive's positions moved faster than that over the last
         TPDO2 period (a back-driven flipper), ``velocity_consistency`` x their fastest
-        change per SYNC.  A lost TPDO1 makes one change span two SYNCs: more lenient, never
-        a false drop."""
+        change per SYNC.  A lost TPDO1 makes one change span two SYNCs, and a corrupted
+        position that passed its own check widens the bound too: more lenient, never a
+        false drop, and the control does not use velocity readings (the state estimator
+        works from the positions)."""
         q = self._recent_positions
         fastest = max((abs(b - a) for a, b in zip(q, itertools.islice(q, 1, None))), default=0.0) * self.config.timing.cycle_hz
         return max(self._limits[2], self.config.safety.velocity_consistency * fastest)
