@@ -17,7 +17,7 @@ from .config import HardwareConfig
 from .controller import FlipperController
 from .perception import PerceptionSource
 from .policy import Policy
-from .safety import STOPPED
+from .safety import stop_events
 from .virtual.plant import Plant
 from .virtual.robot import VirtualRobot
 
@@ -59,7 +59,7 @@ def deploy(
         ctl.deactivate()
         report["final_safety_state"] = ctl.supervisor.state.value
         report["safety"]["events"] = [e.as_dict() for e in ctl.supervisor.events]
-    stops = [e for e in report["safety"]["events"] if e["to"] in {s.value for s in STOPPED}]
+    stops = stop_events(report["safety"]["events"])
     report["ok"] = not stops
     report["config"] = {
         "interface": config.bus.interface, "channel": config.bus.channel, "bitrate": config.bus.bitrate,

@@ -48,6 +48,17 @@ class SafetyState(str, Enum):
 
 
 STOPPED = (SafetyState.QUICK_STOP, SafetyState.FAULT, SafetyState.ESTOP)
+
+
+def stop_events(events: list[dict]) -> list[dict]:
+    """The stops among a run's safety events (``SafetyEvent.as_dict``), in order."""
+    stops = {s.value for s in STOPPED}
+    return [e for e in events if e["to"] in stops]
+
+
+def stop_message(event: dict) -> str:
+    """One stop event as a line: reason (cause) [node]."""
+    return event["reason"] + (f" ({event['cause']})" if event.get("cause") else "") + (f" [{event['node']}]" if event["node"] else "")
 _SEVERITY = {SafetyState.DISARMED: 0, SafetyState.ARMED: 0, SafetyState.QUICK_STOP: 1, SafetyState.FAULT: 2, SafetyState.ESTOP: 3}
 
 

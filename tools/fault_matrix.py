@@ -29,6 +29,7 @@ from pathlib import Path
 import can
 import numpy as np
 
+from ..hardware.safety import stop_events, stop_message
 from ..hardware.virtual.faults import FaultSpec, NaNPolicy, SlowPolicy
 from ..robot import DEFAULT_ROBOT
 from .e2e import run_over_can
@@ -102,7 +103,7 @@ def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", 
                        realtime=True, sniff=True, rearm=sc.expect == "recover")
     events = rec["report"]["safety"]["events"]
     armed = [e for e in events if e["to"] == "armed"]
-    stops = [e for e in events if e["to"] in ("quick_stop", "fault", "estop")]
+    stops = stop_events(events)
     t_arm = armed[0]["time"] if armed else None
     reaction = (stops[0]["time"] - t_arm - ONSET) if (stops and t_arm is not None) else None
     f = DEFAULT_ROBOT.flipper
@@ -111,7 +112,7 @@ def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", 
     log_ok, logged, expected_frames = log_check(log, rec["sniffed"])
     checks = {"flippers within soft limits": within_limits, "CAN log complete": log_ok}
     first = stops[0] if stops else None
-    message = (first["reason"] + (f" ({first['cause']})" if first.get("cause") else "") + (f" [{first['node']}]" if first["node"] else "")) if first else ""
+    message = stop_message(first) if first else ""
     if sc.expect == "stop":
         checks["safe stop"] = bool(stops)
         if sc.names:

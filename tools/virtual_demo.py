@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pybullet as p
 
-from ..hardware.safety import STOPPED
+from ..hardware.safety import stop_events, stop_message
 from ..policies.plots import plot_episode_trace
 from ..sim.recorder import write_mp4
 from .e2e import run_over_can
@@ -39,15 +39,6 @@ def _replay(plant, poses: list) -> list[np.ndarray]:
             p.resetJointState(w.robot_id, j, q, physicsClientId=w.client)
         frames.append(w.render())
     return frames
-
-
-def stop_reason(events: list[dict]) -> str | None:
-    """Why the supervisor first stopped a run (its events as dicts), None if it never did."""
-    stops = {state.value for state in STOPPED}
-    for e in events:
-        if e["to"] in stops:
-            return f"{e['reason']} [{e['node']}]" if e["node"] else e["reason"]
-    return None
 
 
 def demo_over_can(spec: str, args, out: Path) -> list[dict]:
@@ -86,6 +77,6 @@ def demo_over_can(spec: str, args, out: Path) -> list[dict]:
             "frames_received": fr["received"],
             "safety_stop": rec["safety_stopped"],
             "wall_s": round(time.time() - t0, 1),
-            "stop_reason": stop_reason(rec["report"]["safety"]["events"]),
+            "stop_reason": next(map(stop_message, stop_events(rec["report"]["safety"]["events"])), None),  # the first stop
         })
     return rows

@@ -136,14 +136,3 @@ def test_a_policy_slower_than_its_control_period_delays_its_targets_not_the_cycl
     timing = report["timing"]
     assert timing["overruns"] <= 0.05 * timing["cycles"], timing  # the 100 Hz cycle kept its rate
     assert report["timing"]["policy_p50_ms"] >= 59.0
-
-
-def test_the_demo_summary_names_the_first_safety_stop():
-    from flipperctl.hardware.safety import SafetyEvent, SafetyState
-    from flipperctl.tools.virtual_demo import stop_reason
-
-    arm = SafetyEvent(0.0, SafetyState.DISARMED, SafetyState.ARMED, "armed", None)
-    stale = SafetyEvent(7.8, SafetyState.ARMED, SafetyState.QUICK_STOP, "TPDO 0x181 stale", "front_left")
-    fault = SafetyEvent(7.9, SafetyState.QUICK_STOP, SafetyState.FAULT, "drive in FAULT", "front_left")
-    assert stop_reason([arm.as_dict()]) is None
-    assert stop_reason([e.as_dict() for e in (arm, stale, fault)]) == "TPDO 0x181 stale [front_left]"

@@ -7,8 +7,8 @@ import threading
 import time
 
 import can
-import pytest
 import numpy as np
+import pytest
 
 from flipperctl.hardware import ConstantPolicy, SafetyState
 from flipperctl.hardware import protocol as p
@@ -184,7 +184,6 @@ def test_a_saturated_accelerometer_is_a_reading_not_garbage(robot, make_controll
     sniffer.send(beyond)
     ctl.step()
     assert ctl.imu.implausible == 1
-
 
 
 def _tpdo(drive, pdo: str, **values) -> tuple[int, bytes]:

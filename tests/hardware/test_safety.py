@@ -310,3 +310,14 @@ def test_a_policy_answer_asked_before_a_stop_is_not_used_after_re_arming(robot, 
     assert ctl.policy_answers == 0 and np.array_equal(ctl.action, held)
     cycles_while(lambda: ctl.policy_answers == 0)  # the call asked after re-arming is used
     assert np.allclose(ctl.action, action)
+
+
+def test_the_first_safety_stop_is_named_with_its_node():
+    from flipperctl.hardware.safety import SafetyEvent, SafetyState, stop_events, stop_message
+
+    arm = SafetyEvent(0.0, SafetyState.DISARMED, SafetyState.ARMED, "armed", None)
+    stale = SafetyEvent(7.8, SafetyState.ARMED, SafetyState.QUICK_STOP, "TPDO 0x181 stale", "front_left")
+    fault = SafetyEvent(7.9, SafetyState.QUICK_STOP, SafetyState.FAULT, "drive in FAULT", "front_left", cause="error code 0x8611")
+    assert stop_events([arm.as_dict()]) == []
+    stops = stop_events([e.as_dict() for e in (arm, stale, fault)])
+    assert [stop_message(e) for e in stops] == ["TPDO 0x181 stale [front_left]", "drive in FAULT (error code 0x8611) [front_left]"]
