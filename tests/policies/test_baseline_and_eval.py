@@ -82,3 +82,24 @@ def test_headroom_counts_episodes_an_offset_of_the_baseline_wins_back(tmp_path):
     assert s["won_back_by_an_offset"] == int(bool(ep["crossed_by"])) and set(ep["crossed_by"]) <= {0, 1}
     with pytest.raises(SystemExit):
         headroom.main(["--suite", str(suite), "--entry", "stairs_up"])
+
+
+def test_larger_suites_extend_the_reported_ones_and_selection_seeds_are_used_nowhere_else():
+    from flipperctl.policies.evaluation import SUITE_DIR, suite_seeds
+
+    for large, small in (("nominal_mixed_200", "nominal"), ("hard_mixed_200", "hard")):
+        big, ref = load_suite(large), load_suite(small)
+        (entry,) = big["entry"]
+        k = [e["name"] for e in ref["entry"]].index("mixed")
+        assert {key: entry[key] for key in ("terrain", "difficulty", "config")} == {key: ref["entry"][k][key] for key in ("terrain", "difficulty", "config")}
+        seeds = suite_seeds(big, 0)
+        assert len(seeds) == 200 and seeds[:40] == suite_seeds(ref, k), f"{large} must repeat {small}'s 40 mixed episodes first"
+    selection = set(suite_seeds(load_suite("select_150"), 0)) | set(suite_seeds(load_suite("select_150"), 1))
+    assert len(selection) == 300
+    held_out = set(range(10000, 10030))  # training's periodic evaluation (eval_seed, eval_episodes in the configs)
+    for path in SUITE_DIR.glob("*.toml"):
+        if path.stem != "select_150":
+            other = load_suite(path.stem)
+            used = {s for k in range(len(other["entry"])) for s in suite_seeds(other, k)}
+            assert not selection & used, f"select_150 shares seeds with {path.stem}"
+    assert not selection & held_out
