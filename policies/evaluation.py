@@ -242,6 +242,31 @@ def summarize(records: list[dict]) -> dict:
     return out
 
 
+def success_interval(successes: int, episodes: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a success rate (scipy): honest at 40 episodes near 90%, where the normal one spills past 1."""
+    from scipy.stats import binomtest
+
+    if episodes == 0:
+        return (0.0, 1.0)
+    ci = binomtest(successes, episodes).proportion_ci(confidence, method="wilson")
+    return (float(ci.low), float(ci.high))
+
+
+def paired_outcomes(records: list[dict], reference: list[dict], entry: str | None = None) -> dict:
+    """Episodes of the same entry and seed (the same course and randomisation) compared with a reference
+    run: how many this policy won (crossed where the reference failed) and lost, and the exact McNemar
+    p-value, a two-sided binomial test on the discordant pairs. Only the discordant pairs carry
+    information on which of the two is better; a 40-episode difference of 2 is p ~ 0.5."""
+    from scipy.stats import binomtest
+
+    ref = {(r["entry"], r["seed"]): r["success"] for r in reference if entry is None or r["entry"] == entry}
+    pairs = [(r["success"], ref[(r["entry"], r["seed"])]) for r in records if (r["entry"], r["seed"]) in ref]
+    won = sum(1 for a, b in pairs if a and not b)
+    lost = sum(1 for a, b in pairs if b and not a)
+    p = binomtest(won, won + lost).pvalue if won + lost else 1.0
+    return {"pairs": len(pairs), "won": won, "lost": lost, "p_value": float(p)}
+
+
 def markdown_table(result: dict) -> str:
     s = result["summary"]
     lines = [

@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..policies.evaluation import evaluate, load_suite, markdown_table
+from ..policies.evaluation import evaluate, load_suite, markdown_table, paired_outcomes, success_interval
 from ..policies.plots import plot_episode_trace, plot_success
 from .benchmarks_md import arguments, machine_line, update_section
 
@@ -28,6 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="out/eval")
     ap.add_argument("--markdown", default=None)
     ap.add_argument("--notes", default=None, help="a markdown file appended to the section (training details)")
+    ap.add_argument("--section", default=SECTION, help=f"the BENCHMARKS.md heading to write (default {SECTION!r})")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -53,17 +54,17 @@ def main(argv: list[str] | None = None) -> int:
             s = res["summary"]
             mixed = s["by_entry"].get("mixed", s)
             print(f"{name:10s} {suite_name:8s} mixed {100 * mixed['success_rate']:5.1f}%  all {100 * s['success_rate']:5.1f}%  ({s['episodes']} episodes)", flush=True)
-    text = section(results, args.suites, machine, time.time() - t0, arguments(argv))
+    text = section(results, args.suites, machine, time.time() - t0, arguments(argv), args.section)
     if args.notes and Path(args.notes).exists():
         text += "\n" + Path(args.notes).read_text()
     if args.markdown:
-        update_section(Path(args.markdown), SECTION, text)
+        update_section(Path(args.markdown), args.section, text)
     print(text)
     return 0
 
 
-def section(results: dict, suites: list[str], machine: str, seconds: float, argv: str) -> str:
-    lines = [SECTION, "", f"Command: `python -m flipperctl.tools.report_policies {argv}`", "", f"Machine: {machine}; {seconds / 60:.0f} min for all evaluations.", ""]
+def section(results: dict, suites: list[str], machine: str, seconds: float, argv: str, title: str = SECTION) -> str:
+    lines = [title, "", f"Command: `python -m flipperctl.tools.report_policies {argv}`", "", f"Machine: {machine}; {seconds / 60:.0f} min for all evaluations.", ""]
     head = "| policy | " + " | ".join(f"{s}: mixed | {s}: all entries" for s in suites) + " |"
     lines += [head, "|---|" + "---|---|" * len(suites)]
     for name, by_suite in results.items():
@@ -71,11 +72,26 @@ def section(results: dict, suites: list[str], machine: str, seconds: float, argv
         for s in suites:
             r = by_suite[s]["summary"]
             m = r["by_entry"].get("mixed", r)
-            cells += [f"{100 * m['success_rate']:.0f}% ({m['episodes']})", f"{100 * r['success_rate']:.0f}% ({r['episodes']})"]
+            low, high = success_interval(round(m["success_rate"] * m["episodes"]), m["episodes"])
+            cells += [f"{100 * m['success_rate']:.0f}% ({m['episodes']}; {100 * low:.0f}-{100 * high:.0f})", f"{100 * r['success_rate']:.0f}% ({r['episodes']})"]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    lines += ["", "Success rate (episodes in brackets). `mixed` is the suite's mixed-course entry (the targets' figure); "
+    lines += ["", "Success rate (episodes; for `mixed`, the 95% Wilson interval). `mixed` is the suite's mixed-course entry (the targets' figure); "
               "`all entries` adds the suite's other entries (single terrains; in `select`, the mixed course at its top difficulties). Suites: policies/suites/*.toml; per-episode records, "
               "tables and plots in the --out folder.", ""]
+    if "baseline" in results and len(results) > 1:
+        lines += ["Paired with the baseline by seed (the same course and randomisation), mixed entry: episodes won / lost against it, and the exact McNemar p-value "
+                  "(two-sided; the chance of a split at least this uneven if the two were equally good).", "",
+                  "| policy | " + " | ".join(suites) + " |", "|---|" + "---|" * len(suites)]
+        for name, by_suite in results.items():
+            if name == "baseline":
+                continue
+            cells = []
+            for s in suites:
+                mixed = "mixed" if "mixed" in by_suite[s]["summary"]["by_entry"] else None
+                po = paired_outcomes(by_suite[s]["episodes"], results["baseline"][s]["episodes"], entry=mixed)
+                cells.append(f"{po['won']} / {po['lost']} (p {po['p_value']:.2f})")
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append("")
     for name, by_suite in results.items():
         for s in suites:
             r = by_suite[s]["summary"]

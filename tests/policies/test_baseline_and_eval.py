@@ -103,3 +103,38 @@ def test_larger_suites_extend_the_reported_ones_and_selection_seeds_are_used_now
             used = {s for k in range(len(other["entry"])) for s in suite_seeds(other, k)}
             assert not selection & used, f"select_150 shares seeds with {path.stem}"
     assert not selection & held_out
+
+
+def test_success_interval_and_paired_outcomes():
+    from flipperctl.policies.evaluation import paired_outcomes, success_interval
+
+    low, high = success_interval(36, 40)  # Wilson, by hand: centre 0.8650, half-width 0.0955
+    assert low == pytest.approx(0.7695, abs=1e-3) and high == pytest.approx(0.9604, abs=1e-3)
+    assert success_interval(40, 40)[1] == pytest.approx(1.0) and success_interval(40, 40)[0] > 0.9
+    ref = [{"entry": "mixed", "seed": s, "success": s < 5} for s in range(10)]
+    ref.append({"entry": "other", "seed": 0, "success": False})
+    mine = [{"entry": "mixed", "seed": s, "success": s >= 0} for s in range(10)]  # wins seeds 5-9, loses none
+    mine.append({"entry": "other", "seed": 0, "success": True})
+    out = paired_outcomes(mine, ref, entry="mixed")
+    assert out == {"pairs": 10, "won": 5, "lost": 0, "p_value": pytest.approx(2 * 0.5**5)}
+    assert paired_outcomes(mine, ref)["won"] == 6  # every entry when none is named
+    assert paired_outcomes(ref, ref, entry="mixed") == {"pairs": 10, "won": 0, "lost": 0, "p_value": 1.0}
+
+
+def test_policy_report_gives_intervals_and_paired_outcomes():
+    from flipperctl.policies.evaluation import summarize
+    from flipperctl.tools.report_policies import section
+
+    def run(successes):
+        eps = [{"entry": "mixed", "seed": 20000 + i, "success": ok, "terrain": "mixed", "difficulty": 0.5, "time_to_goal": 20.0 if ok else None,
+                "max_abs_pitch": 0.3, "max_abs_roll": 0.0, "rms_pitch_rate": 0.2, "flipper_energy": 100.0, "tipped": False, "stuck": not ok,
+                "body_collision_steps": 0} for i, ok in enumerate(successes)]
+        return {"episodes": eps, "summary": summarize(eps)}
+
+    base = [i % 5 != 0 for i in range(40)]  # 32 of 40
+    mine = [ok or i in (0, 5, 10) for i, ok in enumerate(base)]  # wins 3 episodes back
+    mine[1] = False  # and loses one
+    text = section({"baseline": {"nominal": run(base)}, "td3": {"nominal": run(mine)}}, ["nominal"], "test machine", 60.0, "--x", "## Title")
+    assert text.startswith("## Title\n")
+    assert "| baseline | 80% (40; 65-90) |" in text and "| td3 | 85% (40; 71-93) |" in text
+    assert "| td3 | 3 / 1 (p 0.62) |" in text
