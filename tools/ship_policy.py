@@ -105,13 +105,15 @@ def main(argv: list[str] | None = None) -> int:
             data = json.loads(f.read_text())
             shutil.copy(f, out / f"eval_{suite}.json")
             evals[suite] = data["summary"]
-    (out / "README.md").write_text(readme(args.name, meta, step, evals, args.note))
+    (out / "README.md").write_text(readme(args.name, meta, step, evals, args.note, args.checkpoint))
     print(f"shipped {model} as {out}")
     return 0
 
 
-def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | None = None) -> str:
+def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | None = None, which: str = "best") -> str:
     cmd = " ".join(meta.get("command") or [])
+    how = {"best": "the one with the highest held-out success during training, seeds 10000+; the evaluation suites use 20000+",
+           "final": "the run's final model"}.get(which, "the step count given with --checkpoint; the held-out seeds are 10000+, the evaluation suites 20000+")
     lines = [
         f"# Shipped policy `{name}`",
         "",
@@ -119,8 +121,7 @@ def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | Non
         f"trained for {meta.get('timesteps')} steps in {meta.get('wall_seconds', 0) / 60:.0f} min of wall time "
         f"on {meta.get('machine')}.",
         "",
-        f"Shipped checkpoint: {step if step is not None else 'the final model'} "
-        "(the one with the highest held-out success during training, seeds 10000+; the evaluation suites use 20000+)."
+        f"Shipped checkpoint: {step if step is not None else 'the final model'} ({how})."
         + (f" The baseline controller reaches {100 * meta['baseline_held_out_success']:.0f}% on the same held-out seeds "
            "(the dashed line in learning_curve.png)." if meta.get("baseline_held_out_success") is not None else ""),
         "",
@@ -130,7 +131,7 @@ def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | Non
         "",
         "```bash",
         cmd,
-        f"python -m flipperctl.tools.ship_policy --run {meta.get('run_dir')} --name {name}",
+        f"python -m flipperctl.tools.ship_policy --run {meta.get('run_dir')} --name {name}" + ("" if which == "best" else f" --checkpoint {which}"),
         "```",
         "",
         *([note, ""] if note else []),

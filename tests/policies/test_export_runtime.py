@@ -164,3 +164,14 @@ def test_ship_policy_takes_only_its_own_suite_results(tmp_path):
     assert sorted(found) == ["hard", "nominal"]
     assert found["hard"].name == "td3_hard.json"
     assert sorted(suite_results(tmp_path, "td3_4envs")) == ["hard", "nominal"]
+
+
+def test_shipped_readme_names_the_checkpoint_it_was_shipped_at():
+    from flipperctl.tools.ship_policy import readme
+
+    meta = {"algo": "td3", "env": "Flipper-Mixed-v0", "reward": "dense", "seed": 0, "timesteps": 150000, "run_dir": "runs/x",
+            "command": ["flipper", "train", "--seed", "0"], "baseline_held_out_success": 0.7}
+    fixed = readme("td3_mixed", meta, 150000, {}, which="150000")
+    assert "--name td3_mixed --checkpoint 150000\n" in fixed and "given with --checkpoint" in fixed
+    best = readme("td3_mixed", meta, 150000, {})
+    assert "--name td3_mixed\n" in best and "highest held-out success" in best
