@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import platform
 import re
+import shlex
 import sys
 from pathlib import Path
 
@@ -20,8 +21,8 @@ def update_section(path: Path, section: str, text: str) -> None:
 
 
 def arguments(argv: list[str] | None) -> str:
-    """The script's arguments as typed, for the section's "Command:" line."""
-    return " ".join(sys.argv[1:] if argv is None else argv)
+    """The script's arguments, quoted for a shell, for the section's "Command:" line."""
+    return shlex.join(sys.argv[1:] if argv is None else argv)
 
 
 def machine_line() -> str:

@@ -73,7 +73,7 @@ def section(results: dict, suites: list[str], machine: str, seconds: float, argv
             r = by_suite[s]["summary"]
             m = r["by_entry"].get("mixed", r)
             low, high = success_interval(round(m["success_rate"] * m["episodes"]), m["episodes"])
-            cells += [f"{100 * m['success_rate']:.0f}% ({m['episodes']}; {100 * low:.0f}-{100 * high:.0f})", f"{100 * r['success_rate']:.0f}% ({r['episodes']})"]
+            cells += [f"{100 * m['success_rate']:.1f}% ({m['episodes']}; {100 * low:.0f}-{100 * high:.0f})", f"{100 * r['success_rate']:.1f}% ({r['episodes']})"]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "Success rate (episodes; for `mixed`, the 95% Wilson interval). `mixed` is the suite's mixed-course entry (the targets' figure); "
               "`all entries` adds the suite's other entries (single terrains; in `select`, the mixed course at its top difficulties). Suites: policies/suites/*.toml; per-episode records, "
@@ -89,7 +89,8 @@ def section(results: dict, suites: list[str], machine: str, seconds: float, argv
             for s in suites:
                 mixed = "mixed" if "mixed" in by_suite[s]["summary"]["by_entry"] else None
                 po = paired_outcomes(by_suite[s]["episodes"], results["baseline"][s]["episodes"], entry=mixed)
-                cells.append(f"{po['won']} / {po['lost']} (p {po['p_value']:.2f})")
+                p_value = f"{po['p_value']:.2f}" if po["p_value"] >= 0.01 else f"{po['p_value']:.0e}"
+                cells.append(f"{po['won']} / {po['lost']} (p {p_value})")
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
     for name, by_suite in results.items():

@@ -136,5 +136,5 @@ def test_policy_report_gives_intervals_and_paired_outcomes():
     mine[1] = False  # and loses one
     text = section({"baseline": {"nominal": run(base)}, "td3": {"nominal": run(mine)}}, ["nominal"], "test machine", 60.0, "--x", "## Title")
     assert text.startswith("## Title\n")
-    assert "| baseline | 80% (40; 65-90) |" in text and "| td3 | 85% (40; 71-93) |" in text
+    assert "| baseline | 80.0% (40; 65-90) |" in text and "| td3 | 85.0% (40; 71-93) |" in text
     assert "| td3 | 3 / 1 (p 0.62) |" in text
