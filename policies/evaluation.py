@@ -256,7 +256,7 @@ def paired_outcomes(records: list[dict], reference: list[dict], entry: str | Non
     """Episodes of the same entry and seed (the same course and randomisation) compared with a reference
     run: how many this policy won (crossed where the reference failed) and lost, and the exact McNemar
     p-value, a two-sided binomial test on the discordant pairs. Only the discordant pairs carry
-    information on which of the two is better; a 40-episode difference of 2 is p ~ 0.5."""
+    information on which of the two is better: 3 won and 1 lost is p 0.62."""
     from scipy.stats import binomtest
 
     ref = {(r["entry"], r["seed"]): r["success"] for r in reference if entry is None or r["entry"] == entry}
