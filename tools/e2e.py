@@ -23,7 +23,7 @@ import numpy as np
 from ..hardware.config import HardwareConfig
 from ..hardware.controller import FlipperController
 from ..hardware.errors import ArmingError
-from ..hardware.timing import RateScheduler
+from ..hardware.timing import RateScheduler, TimingStats
 from ..hardware.virtual import VirtualRobot
 from ..hardware.virtual.faults import FaultRelay, FaultSpec
 from ..sim.plant import SimPerception, SimPlant
@@ -117,6 +117,9 @@ def run_over_can(
                 if sched is not None:
                     sched.advance()
 
+            # The timing report covers this loop only: the bring-up and shut-down cycles are
+            # paced by sleeping a period, not by the scheduler, and read as 2-8 ms of jitter.
+            ctl.timing = TimingStats(cfg.timing.period)
             while not st["done"] and cycles < limit:
                 stopped_once = stopped_once or ctl.supervisor.stopped
                 # After a stop the robot is stopped, or disarmed once reset_faults has
@@ -158,7 +161,9 @@ def run_over_can(
                     rows.append({"t": st["time"], "x": st["x"], "pitch": st["pitch"], "roll": st["roll"],
                                  "flippers": [float(v) for v in st["flipper_position"]], "action": [float(v) for v in ctl.action]})
             stopped = bool(ctl.supervisor.stopped)
+            loop_timing, ctl.timing = ctl.timing, TimingStats(cfg.timing.period)
             ctl.deactivate()
+            ctl.timing = loop_timing
             report = ctl.report(time.perf_counter() - t_wall, counts0)
             report["safety"]["events"] = [e.as_dict() for e in ctl.supervisor.events]
             if sched is not None:
@@ -173,6 +178,7 @@ def run_over_can(
         "success": bool(st["goal_reached"]),
         "time_to_goal": st["time"] if st["goal_reached"] else None,
         "steps": cycles // max(1, ctl.decimation),
+        "cycles": cycles,
         "max_abs_pitch": max_pitch,
         "max_abs_roll": max_roll,
         "tipped": bool(st["tipped"]),

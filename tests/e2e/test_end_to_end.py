@@ -136,3 +136,11 @@ def test_a_policy_slower_than_its_control_period_delays_its_targets_not_the_cycl
     timing = report["timing"]
     assert timing["overruns"] <= 0.05 * timing["cycles"], timing  # the 100 Hz cycle kept its rate
     assert report["timing"]["policy_p50_ms"] >= 59.0
+
+
+def test_the_timing_report_covers_the_drive_loop_only():
+    # Bring-up and shut-down cycles are paced by sleeping a period (2-8 ms off): counted
+    # in the report, they made the demo's jitter p99 read 2.5 ms where the loop had 0.014.
+    rec = run_over_can(POLICY, "flat", 0.0, 0, max_seconds=1.0)
+    assert rec["cycles"] == 100
+    assert rec["report"]["timing"]["cycles"] == rec["cycles"]
