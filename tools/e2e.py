@@ -161,10 +161,10 @@ def run_over_can(
                     rows.append({"t": st["time"], "x": st["x"], "pitch": st["pitch"], "roll": st["roll"],
                                  "flippers": [float(v) for v in st["flipper_position"]], "action": [float(v) for v in ctl.action]})
             stopped = bool(ctl.supervisor.stopped)
-            loop_timing, ctl.timing = ctl.timing, TimingStats(cfg.timing.period)
+            loop_timing = ctl.timing.report()  # before the shut-down cycles
             ctl.deactivate()
-            ctl.timing = loop_timing
             report = ctl.report(time.perf_counter() - t_wall, counts0)
+            report["timing"] = loop_timing
             report["safety"]["events"] = [e.as_dict() for e in ctl.supervisor.events]
             if sched is not None:
                 report["timing"]["overruns"] = sched.overruns
