@@ -39,6 +39,8 @@ class ResidualActionWrapper(gym.Wrapper):
         a = combine(self.baseline(self._obs), action, self.scale)
         obs, r, term, trunc, info = self.env.step(a)
         self._obs = obs
+        # For the reward term residual_size (policies.rewards): how far the network pulls.
+        info["residual_size"] = float(np.mean(np.square(np.clip(action, -1.0, 1.0))))
         return obs, r, term, trunc, info
 
 

@@ -10,6 +10,9 @@ Presets (``RewardConfig.preset``):
   unchanged (Ng, Harada, Russell 1999) when gamma is the algorithm's gamma.
 - ``custom``: only the weights given.
 
+``residual_size`` is in no preset: only a residual policy's environment
+reports it, so a config names its weight (with ``residual_scale`` > 0).
+
 Weights given with a preset override the preset's.  Zero-weight terms drop
 out.  Every term's weighted value is reported in ``info["reward_terms"]``.
 """
@@ -56,6 +59,12 @@ def flipper_effort(info: dict) -> float:
     return info["flipper_effort"]
 
 
+def residual_size(info: dict) -> float:
+    # Mean squared output of a residual policy's network (policies.residual reports it):
+    # a price on leaving the baseline controller, so the correction grows only where it pays.
+    return info["residual_size"]
+
+
 def flipper_torque(info: dict) -> float:
     return info["flipper_torque"]
 
@@ -70,7 +79,10 @@ TERMS: dict[str, TermFn] = {
     "body_collision": body_collision,
     "flipper_effort": flipper_effort,
     "flipper_torque": flipper_torque,
+    "residual_size": residual_size,
 }
+# Terms that only a residual policy's environment reports (policies.residual.ResidualActionWrapper).
+RESIDUAL_TERMS = ("residual_size",)
 SHAPING = "shaping"  # the potential-based term, computed by the wrapper
 
 _SPARSE = {"goal": 10.0, "tipped": -10.0, "stuck": -5.0}

@@ -30,7 +30,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from .rewards import RewardConfig, RewardWrapper
+from .rewards import RESIDUAL_TERMS, RewardConfig, RewardWrapper
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 ALGOS = ("a2c", "td3")
@@ -93,7 +93,10 @@ class TrainConfig:
             raise ValueError(f"actor_warmup_steps must be >= 0; got {self.actor_warmup_steps}")
         if self.n_envs < 1:
             raise ValueError(f"n_envs must be >= 1; got {self.n_envs}")
-        RewardConfig(preset=self.reward, weights=dict(self.reward_weights)).resolved()  # names the bad term
+        weights = RewardConfig(preset=self.reward, weights=dict(self.reward_weights)).resolved()  # names the bad term
+        residual_terms = sorted(set(weights) & set(RESIDUAL_TERMS))
+        if residual_terms and self.residual_scale <= 0:
+            raise ValueError(f"reward terms {residual_terms} need a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
 
 
 def _schedule(value: Any) -> Any:

@@ -51,4 +51,32 @@ def test_presets_zero_weights_and_bad_names():
         RewardConfig(preset="custom", weights={"speediness": 1.0}).resolved()
     with pytest.raises(ValueError, match="preset"):
         RewardConfig(preset="fancy").resolved()
-    assert set(TERMS) >= {"goal", "tipped", "stuck", "progress", "pitch_roll", "pitch_roll_rate", "body_collision", "flipper_effort", "flipper_torque"}
+    assert set(TERMS) >= {"goal", "tipped", "stuck", "progress", "pitch_roll", "pitch_roll_rate", "body_collision", "flipper_effort", "flipper_torque", "residual_size"}
+
+
+def test_residual_size_term_prices_the_networks_output():
+    from flipperctl.policies.residual import ResidualActionWrapper
+
+    w = -0.05
+    env = RewardWrapper(ResidualActionWrapper(FlipperEnv(terrain="flat", randomize=False), 0.4), RewardConfig(preset="custom", weights={"residual_size": w}))
+    try:
+        env.reset(seed=0)
+        rng = np.random.default_rng(0)
+        for scale in (0.0, 0.5, 1.0):
+            action = (scale * rng.choice([-1.0, 1.0], 5)).astype(np.float32)
+            _, r, *_, info = env.step(action)
+            assert info["residual_size"] == pytest.approx(scale**2)
+            assert r == pytest.approx(w * scale**2) and info["reward_terms"]["residual_size"] == r
+    finally:
+        env.close()
+
+
+def test_residual_size_needs_a_residual_policy(tmp_path):
+    from flipperctl.policies.training import TrainConfig
+
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('algo = "td3"\nreward_weights = { residual_size = -0.05 }\n')
+    with pytest.raises(ValueError, match="residual_scale"):
+        TrainConfig.load(cfg)
+    cfg.write_text('algo = "td3"\nresidual_scale = 0.4\nreward_weights = { residual_size = -0.05 }\n')
+    assert TrainConfig.load(cfg).reward_weights == {"residual_size": -0.05}
