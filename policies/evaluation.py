@@ -29,6 +29,7 @@ import gymnasium as gym
 import numpy as np
 
 Policy = Callable[[np.ndarray], np.ndarray]
+RESIDUAL_SATURATED = 0.9  # |network output| above this counts as pinned at the residual's bound
 SUITE_DIR = Path(__file__).resolve().parent / "suites"
 
 
@@ -40,8 +41,13 @@ def run_episode(env, policy: Policy, seed: int, options: dict | None = None, max
     ret, max_pitch, max_roll, rates, energy, collisions = 0.0, 0.0, 0.0, [], 0.0, 0
     steps, last = 0, info
     rows = []
+    # A residual policy: how far its network pulls off the baseline controller (|output| in [0, 1]).
+    residual = policy.network if getattr(policy, "residual_scale", 0.0) > 0 else None
+    residual_abs: list[np.ndarray] = []
     terminated = truncated = False
     while not (terminated or truncated):
+        if residual is not None:
+            residual_abs.append(np.abs(residual(obs)))
         action = policy(obs)
         obs, r, terminated, truncated, last = env.step(action)
         steps += 1
@@ -83,6 +89,10 @@ def run_episode(env, policy: Policy, seed: int, options: dict | None = None, max
         "progress_fraction": float(np.clip((last.get("x", start_x) - start_x) / max(goal_x - start_x, 1e-6), 0.0, 1.0)),
         "randomization": info.get("randomization", {}),
     }
+    if residual_abs:
+        res = np.array(residual_abs)
+        rec["residual_mean_abs"] = float(res.mean())
+        rec["residual_saturated_share"] = float((res > RESIDUAL_SATURATED).mean())
     if trace:
         rec["trace"] = rows
     return rec
@@ -212,7 +222,7 @@ def evaluate(policy_spec: str, suite: dict, episodes: int | None = None, seed: i
 def _stats(recs: list[dict]) -> dict:
     n = len(recs)
     times = [r["time_to_goal"] for r in recs if r["time_to_goal"] is not None]
-    return {
+    out = {
         "episodes": n,
         "success_rate": float(np.mean([r["success"] for r in recs])) if n else 0.0,
         "mean_time_to_goal": float(np.mean(times)) if times else None,
@@ -224,6 +234,11 @@ def _stats(recs: list[dict]) -> dict:
         "stuck": int(sum(r["stuck"] for r in recs)),
         "mean_body_collision_steps": float(np.mean([r["body_collision_steps"] for r in recs])) if n else 0.0,
     }
+    res = [r for r in recs if "residual_mean_abs" in r]
+    if res:
+        out["mean_residual_abs"] = float(np.mean([r["residual_mean_abs"] for r in res]))
+        out["residual_saturated_share"] = float(np.mean([r["residual_saturated_share"] for r in res]))
+    return out
 
 
 def summarize(records: list[dict]) -> dict:
@@ -282,6 +297,9 @@ def markdown_table(result: dict) -> str:
             f"{st['mean_max_abs_roll_deg']:.1f} | {st['mean_rms_pitch_rate']:.3f} | {st['mean_flipper_energy']:.1f} | {st['tip_overs']} | "
             f"{st['mean_body_collision_steps']:.1f} |"
         )
+    if "mean_residual_abs" in s:
+        lines += ["", f"Residual network: mean |output| {s['mean_residual_abs']:.2f} of its bound 1, "
+                  f"{100 * s['residual_saturated_share']:.0f}% of outputs above {RESIDUAL_SATURATED} (pinned at the bound)."]
     return "\n".join(lines) + "\n"
 
 

@@ -175,3 +175,32 @@ def test_shipped_readme_names_the_checkpoint_it_was_shipped_at():
     assert "--name td3_mixed --checkpoint 150000\n" in fixed and "given with --checkpoint" in fixed
     best = readme("td3_mixed", meta, 150000, {})
     assert "--name td3_mixed\n" in best and "highest held-out success" in best
+
+
+def test_evaluation_reports_how_far_a_residual_network_pulls(trained, tmp_path):
+    """Per episode, the mean |network output| of a residual policy and the share pinned at
+    its bound (the figures that show TD3's residuals saturate); absent for a plain controller."""
+    from flipperctl.policies.evaluation import RESIDUAL_SATURATED, _stats, make_eval_env, resolve_policy, run_episode
+
+    model, venv, root = trained["td3"]
+    (root / "res_run.json").write_text(json.dumps({"algo": "td3", "config": {"residual_scale": 0.5}}))
+    export_model(root / "td3.zip", tmp_path / "res", root / "td3_vn.pkl", root / "res_run.json")
+    env = make_eval_env("flat", [0.0, 0.2])
+    try:
+        policy = resolve_policy(str(tmp_path / "res"), env)
+        rec = run_episode(env, policy, seed=3, max_steps=60)
+        obs, _ = env.reset(seed=3)  # the same episode again, by hand (the simulator is deterministic by seed)
+        outputs = []
+        for _ in range(rec["steps"]):
+            outputs.append(np.abs(policy.network(obs)))
+            obs, *_ = env.step(policy(obs))
+        outs = np.array(outputs)
+        assert rec["residual_mean_abs"] == pytest.approx(outs.mean())
+        assert rec["residual_saturated_share"] == pytest.approx((outs > RESIDUAL_SATURATED).mean())
+        assert 0.0 < rec["residual_mean_abs"] <= 1.0
+        plain = run_episode(env, resolve_policy("baseline", env), seed=3, max_steps=20)
+        assert "residual_mean_abs" not in plain
+        assert "mean_residual_abs" not in _stats([{**plain, "entry": "flat"}])
+        assert _stats([rec, rec])["mean_residual_abs"] == pytest.approx(rec["residual_mean_abs"])
+    finally:
+        env.close()
