@@ -138,3 +138,13 @@ def test_policy_report_gives_intervals_and_paired_outcomes():
     assert text.startswith("## Title\n")
     assert "| baseline | 80.0% (40; 65-90) |" in text and "| td3 | 85.0% (40; 71-93) |" in text
     assert "| td3 | 3 / 1 (p 0.62) |" in text
+
+
+def test_an_episode_does_not_depend_on_the_worker_count_or_the_episodes_before_it():
+    # With 2 workers, the third episode runs first in a fresh environment; with 1, after two others in
+    # the same one. Candidates evaluated with --workers 1 and 2 are paired by seed, so this must hold.
+    suite = {"name": "w", "seed": 3, "episodes": 3, "entry": [{"name": "step_up", "terrain": "step_up", "difficulty": [0.2, 0.4]}]}
+    one = evaluate("baseline", suite, workers=1)["episodes"]
+    two = evaluate("baseline", suite, workers=2)["episodes"]
+    assert [r["seed"] for r in one] == [r["seed"] for r in two] == [3, 4, 5]
+    assert one == two
