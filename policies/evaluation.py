@@ -30,6 +30,7 @@ import numpy as np
 
 Policy = Callable[[np.ndarray], np.ndarray]
 RESIDUAL_SATURATED = 0.9  # |network output| above this counts as pinned at the residual's bound
+TANH_FLAT = 0.01  # tanh's gradient below this (|pre-tanh| > 3): too flat for the actor's gradient to move the output
 SUITE_DIR = Path(__file__).resolve().parent / "suites"
 
 
@@ -44,10 +45,15 @@ def run_episode(env, policy: Policy, seed: int, options: dict | None = None, max
     # A residual policy: how far its network pulls off the baseline controller (|output| in [0, 1]).
     residual = policy.network if getattr(policy, "residual_scale", 0.0) > 0 else None
     residual_abs: list[np.ndarray] = []
+    pre_squash = getattr(policy, "pre_squash", None) if residual is not None else None
+    residual_flat: list[np.ndarray] = []  # per output: is tanh's gradient below TANH_FLAT there
     terminated = truncated = False
     while not (terminated or truncated):
         if residual is not None:
             residual_abs.append(np.abs(residual(obs)))
+            pre = pre_squash(obs) if pre_squash is not None else None
+            if pre is not None:
+                residual_flat.append(1.0 - np.tanh(pre) ** 2 < TANH_FLAT)
         action = policy(obs)
         obs, r, terminated, truncated, last = env.step(action)
         steps += 1
@@ -93,6 +99,8 @@ def run_episode(env, policy: Policy, seed: int, options: dict | None = None, max
         res = np.array(residual_abs)
         rec["residual_mean_abs"] = float(res.mean())
         rec["residual_saturated_share"] = float((res > RESIDUAL_SATURATED).mean())
+    if residual_flat:
+        rec["residual_flat_share"] = float(np.mean(residual_flat))
     if trace:
         rec["trace"] = rows
     return rec
@@ -238,6 +246,9 @@ def _stats(recs: list[dict]) -> dict:
     if res:
         out["mean_residual_abs"] = float(np.mean([r["residual_mean_abs"] for r in res]))
         out["residual_saturated_share"] = float(np.mean([r["residual_saturated_share"] for r in res]))
+    flat = [r["residual_flat_share"] for r in recs if "residual_flat_share" in r]
+    if flat:
+        out["residual_flat_share"] = float(np.mean(flat))
     return out
 
 
@@ -299,7 +310,9 @@ def markdown_table(result: dict) -> str:
         )
     if "mean_residual_abs" in s:
         lines += ["", f"Residual network: mean |output| {s['mean_residual_abs']:.2f} of its bound 1, "
-                  f"{100 * s['residual_saturated_share']:.0f}% of outputs above {RESIDUAL_SATURATED} (pinned at the bound)."]
+                  f"{100 * s['residual_saturated_share']:.0f}% of outputs above {RESIDUAL_SATURATED} (pinned at the bound)"
+                  + (f"; {100 * s['residual_flat_share']:.0f}% where tanh's gradient is below {TANH_FLAT} (too flat to learn from)."
+                     if "residual_flat_share" in s else ".")]
     return "\n".join(lines) + "\n"
 
 

@@ -133,14 +133,24 @@ class ExportedPolicy:
 
     def network(self, obs: np.ndarray) -> np.ndarray:
         """The exported network alone (for a residual policy: the correction)."""
+        return np.clip(self._forward(obs, self.layers), self.action_low, self.action_high).astype(np.float32)
+
+    def pre_squash(self, obs: np.ndarray) -> np.ndarray | None:
+        """The network's output before its final tanh, or None if it ends otherwise. Where |x| is
+        large the output sits in tanh's flat tails, where the actor's gradient hardly moves it."""
+        if not self.layers or self.layers[-1][0] != "tanh":
+            return None
+        return self._forward(obs, self.layers[:-1])
+
+    def _forward(self, obs: np.ndarray, layers: list) -> np.ndarray:
         x = np.asarray(obs, dtype=np.float64).reshape(-1)
         if x.shape[0] != self.obs_size:
             raise ValueError(f"observation has {x.shape[0]} values, this policy expects {self.obs_size}")
         if self.obs_mean is not None:
             x = np.clip((x - self.obs_mean) / self.obs_std, -self.obs_clip, self.obs_clip)
-        for kind, w, b in self.layers:
+        for kind, w, b in layers:
             x = x @ w.T + b if kind == "linear" else _ACTIVATIONS[kind](x)
-        return np.clip(x, self.action_low, self.action_high).astype(np.float32)
+        return x
 
     @property
     def heightmap_spec(self) -> HeightmapSpec | None:

@@ -180,7 +180,7 @@ def test_shipped_readme_names_the_checkpoint_it_was_shipped_at():
 def test_evaluation_reports_how_far_a_residual_network_pulls(trained, tmp_path):
     """Per episode, the mean |network output| of a residual policy and the share pinned at
     its bound (the figures that show TD3's residuals saturate); absent for a plain controller."""
-    from flipperctl.policies.evaluation import RESIDUAL_SATURATED, _stats, make_eval_env, resolve_policy, run_episode
+    from flipperctl.policies.evaluation import RESIDUAL_SATURATED, TANH_FLAT, _stats, make_eval_env, markdown_table, resolve_policy, run_episode
 
     model, venv, root = trained["td3"]
     (root / "res_run.json").write_text(json.dumps({"algo": "td3", "config": {"residual_scale": 0.5}}))
@@ -190,17 +190,25 @@ def test_evaluation_reports_how_far_a_residual_network_pulls(trained, tmp_path):
         policy = resolve_policy(str(tmp_path / "res"), env)
         rec = run_episode(env, policy, seed=3, max_steps=60)
         obs, _ = env.reset(seed=3)  # the same episode again, by hand (the simulator is deterministic by seed)
-        outputs = []
+        outputs, pres = [], []
         for _ in range(rec["steps"]):
             outputs.append(np.abs(policy.network(obs)))
+            pres.append(policy.pre_squash(obs))
             obs, *_ = env.step(policy(obs))
-        outs = np.array(outputs)
+        outs, pres = np.array(outputs), np.array(pres)
+        # pre_squash is the TD3 actor's output before its final tanh
+        np.testing.assert_allclose(np.abs(np.tanh(pres)), outs, atol=1e-6)
+        assert rec["residual_flat_share"] == pytest.approx((1 - np.tanh(pres) ** 2 < TANH_FLAT).mean())
         assert rec["residual_mean_abs"] == pytest.approx(outs.mean())
         assert rec["residual_saturated_share"] == pytest.approx((outs > RESIDUAL_SATURATED).mean())
         assert 0.0 < rec["residual_mean_abs"] <= 1.0
         plain = run_episode(env, resolve_policy("baseline", env), seed=3, max_steps=20)
         assert "residual_mean_abs" not in plain
         assert "mean_residual_abs" not in _stats([{**plain, "entry": "flat"}])
-        assert _stats([rec, rec])["mean_residual_abs"] == pytest.approx(rec["residual_mean_abs"])
+        summary = _stats([rec, rec])
+        assert summary["mean_residual_abs"] == pytest.approx(rec["residual_mean_abs"])
+        assert summary["residual_flat_share"] == pytest.approx(rec["residual_flat_share"])
+        table = markdown_table({"suite": "s", "policy": "p", "summary": {**summary, "by_entry": {"flat": summary}}})
+        assert "where tanh's gradient is below" in table
     finally:
         env.close()
