@@ -179,7 +179,8 @@ def test_shipped_readme_names_the_checkpoint_it_was_shipped_at():
 
 def test_evaluation_reports_how_far_a_residual_network_pulls(trained, tmp_path):
     """Per episode, the mean |network output| of a residual policy and the share pinned at
-    its bound (the figures that show TD3's residuals saturate); absent for a plain controller."""
+    its bound and the share in tanh's flat tails (the figures that show TD3's residuals saturate);
+    absent for a plain controller."""
     from flipperctl.policies.evaluation import RESIDUAL_SATURATED, TANH_FLAT, _stats, make_eval_env, markdown_table, resolve_policy, run_episode
 
     model, venv, root = trained["td3"]
