@@ -168,6 +168,7 @@ def run_over_can(
             report["safety"]["events"] = [e.as_dict() for e in ctl.supervisor.events]
             if sched is not None:
                 report["timing"]["overruns"] = sched.overruns
+                report["timing"]["skipped_cycles"] = sched.skipped
         finally:
             ctl.cleanup()
     frames_final = ctl.stats.as_dict()  # after clean-up: everything the log file holds

@@ -134,8 +134,31 @@ def test_a_policy_slower_than_its_control_period_delays_its_targets_not_the_cycl
     assert report["policy_overruns"] > 0  # steps the policy was still busy at: skipped, counted
     assert report["policy_answers"] >= report["policy_steps"] - 1 >= 20  # every call's answer was used
     timing = report["timing"]
-    assert timing["overruns"] <= 0.05 * timing["cycles"], timing  # the 100 Hz cycle kept its rate
+    assert _cycle_kept_its_rate(timing), timing
     assert report["timing"]["policy_p50_ms"] >= 59.0
+
+
+def _cycle_kept_its_rate(timing: dict) -> bool:
+    # On average, and without losing whole cycles. Single cycles that end late are the machine's
+    # load (two cores shared with a busy-waiting policy process; on a slow idle machine 10-18% of
+    # cycles), so they are bounded loosely. The same policy in a thread of the cycle (the test
+    # below) gave period 14 ms, 40% of cycles skipped, 85% late.
+    return (timing["period_mean_ms"] <= 1.05 * timing["period_ms"]
+            and timing["skipped_cycles"] <= 0.05 * timing["cycles"]
+            and timing["overruns"] <= 0.5 * timing["cycles"])
+
+
+def test_a_slow_policy_in_a_thread_of_the_cycle_stalls_it_and_the_rate_check_sees_it():
+    # The same policy in a thread of the controller's process holds the GIL while it busy-waits:
+    # what the process runner exists for, and proof that the check above can fail.
+    import dataclasses
+
+    from flipperctl.hardware.config import HardwareConfig
+
+    cfg = HardwareConfig()
+    cfg = dataclasses.replace(cfg, timing=dataclasses.replace(cfg.timing, policy_runner="thread"))
+    rec = run_over_can(POLICY, "flat", 0.0, 0, max_seconds=3.0, policy_wrapper=lambda p: SlowPolicy(p, 0.06), realtime=True, hardware_config=cfg)
+    assert not _cycle_kept_its_rate(rec["report"]["timing"]), rec["report"]["timing"]
 
 
 def test_the_timing_report_covers_the_drive_loop_only():
