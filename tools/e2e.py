@@ -161,14 +161,13 @@ def run_over_can(
                     rows.append({"t": st["time"], "x": st["x"], "pitch": st["pitch"], "roll": st["roll"],
                                  "flippers": [float(v) for v in st["flipper_position"]], "action": [float(v) for v in ctl.action]})
             stopped = bool(ctl.supervisor.stopped)
+            if sched is not None:  # as FlipperController.run does: the loop's scheduler counts into its stats
+                ctl.timing.overruns, ctl.timing.skipped = sched.overruns, sched.skipped
             loop_timing = ctl.timing.report()  # before the shut-down cycles
             ctl.deactivate()
             report = ctl.report(time.perf_counter() - t_wall, counts0)
             report["timing"] = loop_timing
             report["safety"]["events"] = [e.as_dict() for e in ctl.supervisor.events]
-            if sched is not None:
-                report["timing"]["overruns"] = sched.overruns
-                report["timing"]["skipped_cycles"] = sched.skipped
         finally:
             ctl.cleanup()
     frames_final = ctl.stats.as_dict()  # after clean-up: everything the log file holds
