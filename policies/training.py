@@ -59,6 +59,9 @@ class TrainConfig:
     zero_init_output: bool = False
     # A2C: train only the critic for this many steps first (callbacks.ActorWarmupCallback).
     actor_warmup_steps: int = 0
+    # TD3: weight of mean(u^2) added to the actor's loss, u its output before the tanh
+    # (add_pre_tanh_penalty); 0 leaves SB3's loss as it is.
+    pre_tanh_penalty: float = 0.0
     eval_every: int = 25_000
     eval_episodes: int = 10
     eval_seed: int = 10_000  # held-out: training episodes are seeded from the run seed
@@ -91,6 +94,10 @@ class TrainConfig:
             raise ValueError(f"actor_warmup_steps is for algo 'a2c' (TD3 has policy_delay); got algo {self.algo!r}")
         if self.actor_warmup_steps < 0:
             raise ValueError(f"actor_warmup_steps must be >= 0; got {self.actor_warmup_steps}")
+        if self.pre_tanh_penalty and self.algo != "td3":
+            raise ValueError(f"pre_tanh_penalty is for algo 'td3' (its actor ends in a tanh); got algo {self.algo!r}")
+        if self.pre_tanh_penalty < 0:
+            raise ValueError(f"pre_tanh_penalty must be >= 0; got {self.pre_tanh_penalty}")
         if self.n_envs < 1:
             raise ValueError(f"n_envs must be >= 1; got {self.n_envs}")
         weights = RewardConfig(preset=self.reward, weights=dict(self.reward_weights)).resolved()  # names the bad term
@@ -213,6 +220,8 @@ def train(
         done = 0
         if config.zero_init_output:
             zero_output_layer(model)
+    if config.pre_tanh_penalty:  # a hook is not saved with the model: add it to a resumed one too
+        add_pre_tanh_penalty(model, config.pre_tanh_penalty)
     meta = {
         "command": command,
         "algo": config.algo,
@@ -271,6 +280,37 @@ def zero_output_layer(model) -> None:
         layers[-1].bias.zero_()
     if targets:
         targets[1].load_state_dict(targets[0].state_dict())
+
+
+def add_pre_tanh_penalty(model, weight: float) -> None:
+    """Add ``weight * mean(u**2)`` to a TD3 model's actor loss, u the actor's output before its tanh.
+
+    Why before the tanh: a TD3 actor driven by a critic that is steeper in one direction
+    pushes u far into tanh's flat tails (the shipped TD3's median |u| is above 10), where a
+    price on the action itself, tanh(u), has no gradient left to pull it back. A price on u
+    keeps its pull there. SB3's ``TD3.train`` builds the actor loss inline, so this adds the
+    term's gradient, 2 * weight * u / u.numel(), with a hook on u instead of copying that
+    method. Only the actor loss back-propagates through the actor with gradients on (target
+    actions and rollouts run under no_grad), so nothing else sees the term. The hook also
+    logs mean |u| as train/pre_tanh_abs.
+    """
+    import torch
+
+    squash = model.actor.mu[-1]
+    if not isinstance(squash, torch.nn.Tanh):
+        raise TypeError(f"expected the TD3 actor to end in a Tanh, got {type(squash).__name__}")
+
+    def on_forward(module, inputs, output) -> None:
+        u = inputs[0]
+        if not (torch.is_grad_enabled() and u.requires_grad):
+            return
+        pull = (2.0 * weight / u.numel()) * u.detach()
+        u.register_hook(lambda grad: grad + pull)
+        logger = getattr(model, "_logger", None)  # set by learn(); absent on a bare model
+        if logger is not None:
+            logger.record_mean("train/pre_tanh_abs", float(u.detach().abs().mean()))
+
+    squash.register_forward_hook(on_forward)
 
 
 def _versions() -> dict:

@@ -226,3 +226,89 @@ def test_correlated_action_noise_has_the_asked_std_and_correlation_time():
         assert abs(np.corrcoef(a, b)[0, 1] - lag1) < 0.05
     with pytest.raises(ValueError, match="correlation_steps"):
         make_action_noise(0.3, 0)
+
+
+def test_pre_tanh_penalty_adds_its_term_to_the_td3_actor_loss_and_nothing_else():
+    import gymnasium as gym
+    from stable_baselines3 import TD3
+
+    import flipperctl.sim  # noqa: F401  (registers the ids)
+    from flipperctl.policies.training import add_pre_tanh_penalty
+
+    env = gym.make("Flipper-Flat-v0")
+    try:
+        model = TD3("MlpPolicy", env, seed=0, device="cpu", policy_kwargs={"net_arch": [16, 16]})
+        with torch.no_grad():  # push the actor into tanh's tails, where the term matters
+            model.actor.mu[-2].weight.mul_(40.0)
+        weight = 0.3
+        obs = torch.as_tensor(np_obs(env, 64))
+
+        def actor_grads(extra_loss):
+            model.actor.zero_grad()
+            loss = -model.critic.q1_forward(obs, model.actor(obs)).mean() + extra_loss()
+            loss.backward()
+            return [p.grad.clone() for p in model.actor.parameters()]
+
+        def pre_tanh():
+            return model.actor.mu[:-1](model.actor.extract_features(obs, model.actor.features_extractor))
+
+        explicit = actor_grads(lambda: weight * pre_tanh().pow(2).mean())
+        without = actor_grads(lambda: 0.0)
+        with torch.no_grad():
+            acting = model.actor(obs)
+        add_pre_tanh_penalty(model, weight)
+        hooked = actor_grads(lambda: 0.0)
+        for e, h in zip(explicit, hooked):
+            torch.testing.assert_close(h, e, rtol=1e-5, atol=1e-6)  # float32 sums in another order
+        assert any((e - w).abs().max() > 1e-3 for e, w in zip(explicit, without))  # the term is not negligible here
+        with torch.no_grad():  # acting and target actions: the same outputs, and no hook fires
+            torch.testing.assert_close(model.actor(obs), acting)
+    finally:
+        env.close()
+
+
+def np_obs(env, n):
+    import numpy as np
+
+    env.reset(seed=0)
+    return np.stack([env.observation_space.sample() for _ in range(n)]).astype(np.float32)
+
+
+def test_pre_tanh_penalty_is_refused_for_a2c_and_below_zero(tmp_path):
+    path = tmp_path / "pen.toml"
+    path.write_text(TINY.replace('reward = "dense"', 'reward = "dense"\npre_tanh_penalty = -0.1'))
+    with pytest.raises(ValueError, match="pre_tanh_penalty must be >= 0"):
+        TrainConfig.load(path)
+    path.write_text(TINY.replace('algo = "td3"', 'algo = "a2c"').replace('reward = "dense"', 'reward = "dense"\npre_tanh_penalty = 0.1').split("[hyperparams]")[0])
+    with pytest.raises(ValueError, match="pre_tanh_penalty is for algo 'td3'"):
+        TrainConfig.load(path)
+
+
+def test_a_td3_run_with_the_pre_tanh_penalty_ends_with_smaller_pre_tanh_outputs(tmp_path):
+    import numpy as np
+    from stable_baselines3 import TD3
+
+    def pre_tanh_size(weight):
+        path = tmp_path / f"pen{weight}.toml"
+        path.write_text(TINY.replace('reward = "dense"', f'reward = "dense"\npre_tanh_penalty = {weight}'))
+        out = tmp_path / f"run{weight}"
+        train(TrainConfig.load(path), out, seed=1, timesteps=400, progress_bar=False)
+        model = TD3.load(str(out / "final_model.zip"), device="cpu")
+        env = _flat_env()
+        obs = torch.as_tensor(np_obs(env, 256))
+        env.close()
+        with torch.no_grad():
+            u = model.actor.mu[:-1](model.actor.extract_features(obs, model.actor.features_extractor))
+        return float(np.mean(np.abs(u.numpy())))
+
+    plain, penalised = pre_tanh_size(0.0), pre_tanh_size(5.0)
+    print(f"mean |u| after 400 steps: {plain:.3f} without the penalty, {penalised:.3f} with it")
+    assert penalised < 0.5 * plain, (plain, penalised)
+
+
+def _flat_env():
+    import gymnasium as gym
+
+    import flipperctl.sim  # noqa: F401  (registers the ids)
+
+    return gym.make("Flipper-Flat-v0")
