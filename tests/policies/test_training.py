@@ -312,3 +312,19 @@ def _flat_env():
     import flipperctl.sim  # noqa: F401  (registers the ids)
 
     return gym.make("Flipper-Flat-v0")
+
+
+def test_critic_slope_reads_a_td3_runs_checkpoints_and_replay_buffer(tmp_path, capsys):
+    from flipperctl.tools import critic_slope
+
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY.replace("checkpoint_every = 500", "checkpoint_every = 200"))
+    train(TrainConfig.load(path), tmp_path / "run", seed=0, timesteps=400, progress_bar=False)
+    rows = critic_slope.measure(tmp_path / "run", [200, 400], states=64)
+    assert [r["step"] for r in rows] == [200, 400]
+    for r in rows:
+        assert r["pre_tanh_abs_median"] > 0 and r["slope_median"] > 0 and 0 <= r["flat_share"] <= 1
+        assert r["slope_p90"] >= r["slope_median"]
+    assert rows[0] != rows[1]  # two checkpoints, two actors
+    assert critic_slope.main(["--run", str(tmp_path / "run"), "--steps", "999"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
