@@ -286,13 +286,14 @@ def add_pre_tanh_penalty(model, weight: float) -> None:
     """Add ``weight * mean(u**2)`` to a TD3 model's actor loss, u the actor's output before its tanh.
 
     Why before the tanh: a TD3 actor driven by a critic that is steeper in one direction
-    pushes u far into tanh's flat tails (the shipped TD3's median |u| is above 10), where a
-    price on the action itself, tanh(u), has no gradient left to pull it back. A price on u
-    keeps its pull there. SB3's ``TD3.train`` builds the actor loss inline, so this adds the
-    term's gradient, 2 * weight * u / u.numel(), with a hook on u instead of copying that
-    method. Only the actor loss back-propagates through the actor with gradients on (target
-    actions and rollouts run under no_grad), so nothing else sees the term. The hook also
-    logs mean |u| as train/pre_tanh_abs.
+    pushes u far into tanh's flat tails (median |u| 22 for the shipped TD3, 16 for a seed
+    of its config with a price on tanh(u); BENCHMARKS.md), where a price on the action itself,
+    tanh(u), has no gradient left to pull it back. A price on u keeps its pull there.
+    SB3's ``TD3.train`` builds the actor loss inline, so this adds the term's gradient,
+    2 * weight * u / u.numel(), with a hook on u instead of copying that method. Only the
+    actor loss back-propagates through the actor with gradients on (target actions and
+    rollouts run under no_grad), so nothing else sees the term. The hook also logs mean |u|
+    as train/pre_tanh_abs; SB3's train/actor_loss stays -Q alone.
     """
     import torch
 
