@@ -148,3 +148,24 @@ def test_an_episode_does_not_depend_on_the_worker_count_or_the_episodes_before_i
     two = evaluate("baseline", suite, workers=2)["episodes"]
     assert [r["seed"] for r in one] == [r["seed"] for r in two] == [3, 4, 5]
     assert one == two
+
+
+def test_episodes_csv_flattens_eval_files_one_row_per_episode(tmp_path, capsys):
+    import csv
+
+    from flipperctl.tools import episodes_csv
+
+    suite_file = tmp_path / "two.toml"
+    suite_file.write_text('name = "two"\nseed = 5\nepisodes = 2\n[[entry]]\nterrain = "flat"\ndifficulty = [0.0, 0.0]\n')
+    result = evaluate("baseline", load_suite(str(suite_file)))
+    (tmp_path / "b.json").write_text(json.dumps(result))
+    out = tmp_path / "eps.csv"
+    assert episodes_csv.main(["--out", str(out), f"base={tmp_path / 'b.json'}", f"again={tmp_path / 'b.json'}"]) == 0
+    rows = list(csv.DictReader(open(out)))
+    assert len(rows) == 4 and [r["policy"] for r in rows] == ["base", "base", "again", "again"]
+    assert [int(r["seed"]) for r in rows[:2]] == [e["seed"] for e in result["episodes"]]
+    assert [int(r["success"]) for r in rows[:2]] == [int(e["success"]) for e in result["episodes"]]
+    assert rows[0]["suite"] == "two" and rows[0]["residual_mean_abs"] == ""  # the baseline has no residual
+    assert episodes_csv.main(["--out", str(out), "no-equals-sign"]) == 2
+    assert episodes_csv.main(["--out", str(out), f"x={tmp_path / 'missing.json'}"]) == 2
+    assert "no file" in capsys.readouterr().err
