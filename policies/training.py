@@ -282,6 +282,11 @@ def zero_output_layer(model) -> None:
         targets[1].load_state_dict(targets[0].state_dict())
 
 
+def actor_pre_tanh(model, obs):
+    """A TD3 model's actor output before its final tanh, for a batch of (normalised) observations."""
+    return model.actor.mu[:-1](model.actor.extract_features(obs, model.actor.features_extractor))
+
+
 def add_pre_tanh_penalty(model, weight: float) -> None:
     """Add ``weight * mean(u**2)`` to a TD3 model's actor loss, u the actor's output before its tanh.
 

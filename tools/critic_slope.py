@@ -24,7 +24,8 @@ def measure(run: Path, steps: list[int], states: int = 4096, seed: int = 0) -> l
     import torch
     from stable_baselines3 import TD3
 
-    from ..policies.training import checkpoint_files
+    from ..policies.evaluation import TANH_FLAT
+    from ..policies.training import actor_pre_tanh, checkpoint_files
 
     buffers = sorted((run / "checkpoints").glob("replay_buffer_*_steps.pkl"))
     if not buffers:
@@ -45,14 +46,14 @@ def measure(run: Path, steps: list[int], states: int = 4096, seed: int = 0) -> l
                 obs = pickle.load(f).normalize_obs(obs_raw)
         obs = torch.as_tensor(obs, dtype=torch.float32)
         with torch.no_grad():
-            u = model.actor.mu[:-1](model.actor.extract_features(obs, model.actor.features_extractor))
+            u = actor_pre_tanh(model, obs)
         action = torch.tanh(u).requires_grad_(True)
         slope = torch.autograd.grad(model.critic.q1_forward(obs, action).sum(), action)[0].abs()
         rows.append({
             "step": step,
             "pre_tanh_abs_median": round(float(u.abs().median()), 3),
             "pre_tanh_abs_mean": round(float(u.abs().mean()), 3),
-            "flat_share": round(float((1.0 - torch.tanh(u) ** 2 < 0.01).float().mean()), 3),
+            "flat_share": round(float((1.0 - torch.tanh(u) ** 2 < TANH_FLAT).float().mean()), 3),
             "slope_median": round(float(slope.median()), 4),
             "slope_p90": round(float(slope.quantile(0.9)), 4),
         })

@@ -15,8 +15,8 @@ import json
 import sys
 from pathlib import Path
 
-COLUMNS = ("policy", "suite", "entry", "seed", "terrain", "difficulty", "success", "tipped", "stuck",
-           "residual_mean_abs", "residual_saturated_share", "residual_flat_share")
+RESIDUAL_COLUMNS = ("residual_mean_abs", "residual_saturated_share", "residual_flat_share")
+COLUMNS = ("policy", "suite", "entry", "seed", "terrain", "difficulty", "success", "tipped", "stuck", *RESIDUAL_COLUMNS)
 
 
 def rows(name: str, result: dict) -> list[dict]:
@@ -25,7 +25,7 @@ def rows(name: str, result: dict) -> list[dict]:
         row = {"policy": name, "suite": result["suite"], "entry": e["entry"], "seed": e["seed"], "terrain": e["terrain"],
                "difficulty": round(e["difficulty"], 4), "success": int(e["success"]), "tipped": int(e["tipped"]),
                "stuck": int(e["stuck"])}
-        for k in COLUMNS[9:]:  # residual policies only; a column an older eval did not write stays empty
+        for k in RESIDUAL_COLUMNS:  # residual policies only; a column an older eval did not write stays empty
             row[k] = round(e[k], 4) if k in e else ""
         out.append(row)
     return out

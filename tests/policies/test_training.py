@@ -233,7 +233,7 @@ def test_pre_tanh_penalty_adds_its_term_to_the_td3_actor_loss_and_nothing_else()
     from stable_baselines3 import TD3
 
     import flipperctl.sim  # noqa: F401  (registers the ids)
-    from flipperctl.policies.training import add_pre_tanh_penalty
+    from flipperctl.policies.training import actor_pre_tanh, add_pre_tanh_penalty
 
     env = gym.make("Flipper-Flat-v0")
     try:
@@ -249,10 +249,7 @@ def test_pre_tanh_penalty_adds_its_term_to_the_td3_actor_loss_and_nothing_else()
             loss.backward()
             return [p.grad.clone() for p in model.actor.parameters()]
 
-        def pre_tanh():
-            return model.actor.mu[:-1](model.actor.extract_features(obs, model.actor.features_extractor))
-
-        explicit = actor_grads(lambda: weight * pre_tanh().pow(2).mean())
+        explicit = actor_grads(lambda: weight * actor_pre_tanh(model, obs).pow(2).mean())
         without = actor_grads(lambda: 0.0)
         with torch.no_grad():
             acting = model.actor(obs)
@@ -288,6 +285,8 @@ def test_a_td3_run_with_the_pre_tanh_penalty_ends_with_smaller_pre_tanh_outputs(
     import numpy as np
     from stable_baselines3 import TD3
 
+    from flipperctl.policies.training import actor_pre_tanh
+
     def pre_tanh_size(weight):
         path = tmp_path / f"pen{weight}.toml"
         path.write_text(TINY.replace('reward = "dense"', f'reward = "dense"\npre_tanh_penalty = {weight}'))
@@ -298,7 +297,7 @@ def test_a_td3_run_with_the_pre_tanh_penalty_ends_with_smaller_pre_tanh_outputs(
         obs = torch.as_tensor(np_obs(env, 256))
         env.close()
         with torch.no_grad():
-            u = model.actor.mu[:-1](model.actor.extract_features(obs, model.actor.features_extractor))
+            u = actor_pre_tanh(model, obs)
         return float(np.mean(np.abs(u.numpy())))
 
     plain, penalised = pre_tanh_size(0.0), pre_tanh_size(5.0)
