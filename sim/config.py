@@ -99,7 +99,8 @@ class TerrainConfig:
     family: str = "mixed"
     difficulty: tuple[float, float] = (0.0, 1.0)  # sampled uniformly per episode
     mixed_segments: int = 2  # sub-terrains in a mixed course
-    # Every family with an obstacle (all but flat and mixed itself).
+    # Every family with an obstacle (all but flat and mixed itself). Each segment picks an
+    # entry uniformly, so a family listed twice is drawn twice as often.
     mixed_families: tuple[str, ...] = tuple(f for f in TERRAIN_FAMILIES if f not in ("flat", "mixed"))
     width: float = 3.0  # m across the course
 
