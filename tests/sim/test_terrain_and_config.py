@@ -34,6 +34,24 @@ def test_mixed_course_chains_several_families():
     assert all(a[1] <= b[0] for a, b in zip(xs, xs[1:]))
 
 
+def _family_counts(families: tuple[str, ...], courses: int = 300) -> dict[str, int]:
+    config = EnvConfig.from_dict({"terrain": {"mixed_families": list(families)}}).terrain
+    rng = np.random.default_rng(3)
+    counts = dict.fromkeys(families, 0)
+    for _ in range(courses):
+        for s in build_course("mixed", 0.5, rng, config).segments:
+            counts[s.family] += 1
+    return counts
+
+
+def test_a_family_listed_three_times_is_drawn_about_three_times_as_often():
+    # The stairs-weighted TD3 config relies on this to bias its training courses.
+    counts = _family_counts(("step_up", "stairs_up", "stairs_up", "stairs_up"))
+    segments = sum(counts.values())
+    assert segments == 300 * EnvConfig().terrain.mixed_segments
+    assert 0.68 < counts["stairs_up"] / segments < 0.82  # 3 of 4 entries: 0.75
+
+
 @pytest.mark.parametrize(
     "data, words",
     [
