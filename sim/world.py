@@ -301,6 +301,22 @@ class TrackedRobotSim:
         cts = p.getContactPoints(bodyA=self.robot_id, linkIndexA=-1, physicsClientId=self.client)
         return float(sum(ct[9] for ct in cts))
 
+    def contact_normals(self) -> tuple[np.ndarray, np.ndarray]:
+        """The robot's contacts with the terrain now: unit normals into the robot (k x 3) and normal forces (k, N).
+
+        A diagnostic (tools/stairs_stall.py): where the engine's normals lean off a belt's
+        own normal, the normal forces push along the belt.
+        """
+        cts = [ct for ct in p.getContactPoints(bodyA=self.robot_id, physicsClientId=self.client) if ct[9] > 0.0]
+        normals = np.array([ct[7] for ct in cts], dtype=float).reshape(-1, 3)  # normalOnB: from the ground into the robot
+        return normals, np.array([ct[9] for ct in cts], dtype=float)
+
+    @property
+    def total_mass(self) -> float:
+        """Mass of the robot as loaded (randomised payload included), kg."""
+        c, rid = self.client, self.robot_id
+        return float(sum(p.getDynamicsInfo(rid, i, physicsClientId=c)[0] for i in range(-1, p.getNumJoints(rid, physicsClientId=c))))
+
     def raycast_heights(self, xy_world: np.ndarray, z_from: float, z_to: float) -> np.ndarray:
         """Terrain height under each (x, y) point, NaN where a ray hit nothing."""
         n = len(xy_world)

@@ -169,3 +169,27 @@ def test_episodes_csv_flattens_eval_files_one_row_per_episode(tmp_path, capsys):
     assert episodes_csv.main(["--out", str(out), "no-equals-sign"]) == 2
     assert episodes_csv.main(["--out", str(out), f"x={tmp_path / 'missing.json'}"]) == 2
     assert "no file" in capsys.readouterr().err
+
+
+def test_stairs_stall_reports_how_stuck_episodes_end(tmp_path, capsys):
+    import math
+
+    from flipperctl.tools import stairs_stall
+
+    out = tmp_path / "stall.json"
+    assert stairs_stall.main(["--difficulties", "1.0", "--episodes", "1", "--json", str(out)]) == 0
+    assert "| 1.00 |" in capsys.readouterr().out
+    (row,) = json.loads(out.read_text())["rows"]
+    # Seed 60000 is a 43 deg flight (terrain scale 1.08) on which the baseline stalls, its belts
+    # slipping (the stall this tool was written to explain; BENCHMARKS.md, 'Why robots stall on stairs').
+    assert row["goals"] == 0 and len(row["stuck"]) == row["episodes"] == 1
+    for s in row["stuck"]:  # the baseline stalls on most seeds there; bounds any stall must meet
+        assert s["seed"] == 60000 and 35.0 < s["angle_deg"] <= 45.0  # 40 deg times the randomised terrain scale
+        assert 0.0 <= s["slip_share"] <= 1.5 and 0.0 <= s["max_normal_tilt_deg"] <= 90.0
+        assert abs(s["normal_force_along_slope"]) < 1.0
+        mu = math.tan(math.radians(s["angle_deg"])) / s["friction_needed"]
+        assert 0.5 < mu < 1.5  # the episode's belt friction, about the nominal 0.95
+    with pytest.raises(SystemExit):
+        stairs_stall.main(["--episodes", "0"])
+    with pytest.raises(SystemExit):
+        stairs_stall.main(["--difficulties", "1.5"])

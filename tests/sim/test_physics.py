@@ -8,7 +8,7 @@ import pytest
 from flipperctl.onboard.operator import HeadingHoldOperator
 from flipperctl.robot import DEFAULT_ROBOT
 from flipperctl.sim.env import FlipperEnv
-from flipperctl.sim.terrain import CourseBuilder
+from flipperctl.sim.terrain import CourseBuilder, ramp
 from flipperctl.sim.world import TrackedRobotSim
 
 R = DEFAULT_ROBOT
@@ -102,6 +102,39 @@ def test_climbs_stairs_of_17cm_rise_and_30_degrees(world):
     final = states[-1]
     assert final.position[2] > steps * rise, final.position
     assert final.position[0] > 1.5 + steps * rise / math.tan(math.radians(30.0)), final.position
+
+
+def ramp_course(angle_deg):
+    b = CourseBuilder(width=3.0)
+    b.floor(0.5)
+    ramp(b, (angle_deg - 5.0) / 30.0, np.random.default_rng(0), 1.0)  # the ramp generator's angle is 5-35 deg
+    b.floor(2.0)
+    return b.course
+
+
+def test_climbs_a_33_degree_ramp_with_front_flippers_up(world):
+    final = drive(world, ramp_course(33.0), [40, 40, 0, 0], 20.0)[-1]
+    assert final.position[2] > 1.5 * math.sin(math.radians(33.0)), final.position
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known defect (BENCHMARKS.md, 'Why robots stall on stairs'): at box-edge stair nosings the "
+    "engine's contact normals lean up to 17 deg off the belt's normal and hold the robot while its belts "
+    "slip, so the posture that climbs a 33 deg ramp stops halfway up 33 deg stairs",
+)
+def test_climbs_stairs_of_33_degrees_as_it_climbs_a_33_degree_ramp(world):
+    rise, steps = 0.16, 6
+    final = drive(world, stairs_course(rise, 33.0, steps), [40, 40, 0, 0], 20.0)[-1]
+    assert final.position[2] > steps * rise, final.position
+
+
+def test_contact_normals_of_a_robot_at_rest_on_flat_ground_are_vertical_and_carry_its_weight(world):
+    drive(world, flat_course(), [20] * 4, 1.5, left=0.0, right=0.0)
+    normals, forces = world.contact_normals()
+    assert len(forces) >= 4 and np.allclose(normals, [0.0, 0.0, 1.0], atol=1e-3), normals
+    assert world.total_mass == pytest.approx(R.total_mass, rel=1e-6)
+    assert forces.sum() == pytest.approx(world.total_mass * world.physics.gravity, rel=0.05)
 
 
 def test_tips_over_on_an_obstacle_too_steep_and_the_episode_terminates():
