@@ -85,6 +85,9 @@ class TractionConfig:
     damping_ratio: float = 0.5
     bristle_hz: float = 4.0
     terrain_friction: float = 0.8  # bullet friction of the terrain against the body
+    # Main-track contacts on a flat run take the track's normal (sim.tracks.TractionParams says why);
+    # off: every shipped policy and figure was measured without it.
+    flat_belt_normals: bool = False
 
     def validate(self) -> None:
         _check_range("traction.mu_long", self.mu_long, 0.0, 3.0)
@@ -92,6 +95,8 @@ class TractionConfig:
         _check_range("traction.damping_ratio", self.damping_ratio, 0.0, 1.0)
         _check_range("traction.bristle_hz", self.bristle_hz, 0.1, 10.0)
         _check_range("traction.terrain_friction", self.terrain_friction, 0.0, 3.0)
+        if not isinstance(self.flat_belt_normals, bool):
+            raise ConfigError(f"traction.flat_belt_normals must be true or false, got {self.flat_belt_normals!r}")
 
 
 @dataclass

@@ -13,6 +13,8 @@ that ends stuck, reads at its last step:
   normal is the belly's and that sum is 0.
 
     python -m flipperctl.tools.stairs_stall --policy baseline --difficulties 0.5 0.7 0.9 1.0 --episodes 10
+
+`--flat-belt-normals` runs the same episodes with traction.flat_belt_normals on (sim.tracks).
 """
 
 from __future__ import annotations
@@ -46,12 +48,12 @@ def stall_state(env) -> dict:
     }
 
 
-def sweep(policy_spec: str, difficulties: list[float], episodes: int, seed: int) -> list[dict]:
+def sweep(policy_spec: str, difficulties: list[float], episodes: int, seed: int, config: dict | None = None) -> list[dict]:
     from ..policies.evaluation import make_eval_env, resolve_policy
 
     rows = []
     for d in difficulties:
-        env = make_eval_env("stairs_up", (d, d))
+        env = make_eval_env("stairs_up", (d, d), config=config)
         try:
             policy = resolve_policy(policy_spec, env)
             goals, stalls = 0, []
@@ -100,17 +102,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--difficulties", type=float, nargs="+", default=[0.5, 0.6, 0.7, 0.8, 0.9, 1.0])
     ap.add_argument("--episodes", type=int, default=10, help="episodes per difficulty")
     ap.add_argument("--seed", type=int, default=60000, help="first episode seed (no suite or held-out evaluation uses 60000+)")
+    ap.add_argument("--flat-belt-normals", action="store_true", help="simulate with traction.flat_belt_normals on (off by default)")
     ap.add_argument("--json", help="also write the per-episode figures here")
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
     if any(not 0.0 <= d <= 1.0 for d in args.difficulties):
         ap.error("--difficulties must lie in [0, 1]")
-    rows = sweep(args.policy, args.difficulties, args.episodes, args.seed)
+    config = {"traction": {"flat_belt_normals": True}} if args.flat_belt_normals else None
+    rows = sweep(args.policy, args.difficulties, args.episodes, args.seed, config)
     print(table(rows))
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"policy": args.policy, "rows": rows}, f, indent=1)
+            json.dump({"policy": args.policy, "flat_belt_normals": args.flat_belt_normals, "rows": rows}, f, indent=1)
     return 0
 
 

@@ -7,6 +7,7 @@ import pytest
 
 from flipperctl.onboard.operator import HeadingHoldOperator
 from flipperctl.robot import DEFAULT_ROBOT
+from flipperctl.sim.config import TractionConfig
 from flipperctl.sim.env import FlipperEnv
 from flipperctl.sim.terrain import CourseBuilder, ramp
 from flipperctl.sim.world import TrackedRobotSim
@@ -119,14 +120,29 @@ def test_climbs_a_33_degree_ramp_with_front_flippers_up(world):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="known defect (BENCHMARKS.md, 'Why robots stall on stairs'): at box-edge stair nosings the "
-    "engine's contact normals lean up to 17 deg off the belt's normal and hold the robot while its belts "
-    "slip, so the posture that climbs a 33 deg ramp stops halfway up 33 deg stairs",
+    reason="known defect (BENCHMARKS.md, 'Why robots stall on stairs'): a nosing under a main track meets "
+    "a road wheel's curve (the bridge box is 5 mm shy of the wheels), where the engine's normal leans up to "
+    "~20 deg off the belt's and holds the robot while its belts slip, so the posture that climbs a 33 deg "
+    "ramp stops halfway up 33 deg stairs. traction.flat_belt_normals fixes it (next test); it is off by default",
 )
 def test_climbs_stairs_of_33_degrees_as_it_climbs_a_33_degree_ramp(world):
     rise, steps = 0.16, 6
     final = drive(world, stairs_course(rise, 33.0, steps), [40, 40, 0, 0], 20.0)[-1]
     assert final.position[2] > steps * rise, final.position
+
+
+def test_with_flat_belt_normals_that_posture_climbs_the_33_degree_stairs_and_flat_driving_is_unchanged():
+    # The fix for the defect above, off by default (sim.tracks.TractionParams.flat_belt_normals).
+    flat = TrackedRobotSim(R, traction=TractionConfig(flat_belt_normals=True))
+    try:
+        rise, steps = 0.16, 6
+        final = drive(flat, stairs_course(rise, 33.0, steps), [40, 40, 0, 0], 20.0)[-1]
+        assert final.position[2] > steps * rise, final.position
+        states = drive(flat, flat_course(), [20] * 4, 5.0, left=0.3, right=0.3)
+        speed = (states[-1].position[0] - states[20].position[0]) / ((len(states) - 21) * 0.05)
+        assert speed == pytest.approx(0.3, rel=0.02)
+    finally:
+        flat.close()
 
 
 def test_contact_normals_of_a_robot_at_rest_on_flat_ground_are_vertical_and_carry_its_weight(world):

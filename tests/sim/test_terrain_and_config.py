@@ -60,6 +60,7 @@ def test_a_family_listed_three_times_is_drawn_about_three_times_as_often():
         ({"terrain": {"difficulty": [0.2, 1.5]}}, ["terrain.difficulty", "<= 1.0"]),
         ({"randomization": {"terms": {"gravity_flip": [0, 1]}}}, ["gravity_flip", "allowed", "latency"]),
         ({"physics": {"control_hz": 30}}, ["physics_hz", "multiple"]),
+        ({"traction": {"flat_belt_normals": "yes"}}, ["traction.flat_belt_normals", "true or false"]),
         ({"bogus": 1}, ["bogus", "allowed", "terrain"]),
     ],
 )
