@@ -314,9 +314,8 @@ class TrackedRobotSim:
 
     @property
     def total_mass(self) -> float:
-        """Mass of the robot as loaded (randomised payload included), kg."""
-        c, rid = self.client, self.robot_id
-        return float(sum(p.getDynamicsInfo(rid, i, physicsClientId=c)[0] for i in range(-1, p.getNumJoints(rid, physicsClientId=c))))
+        """Mass of the robot as loaded (randomised mass scale included), kg: the traction model's."""
+        return self.traction.total_mass
 
     def raycast_heights(self, xy_world: np.ndarray, z_from: float, z_to: float) -> np.ndarray:
         """Terrain height under each (x, y) point, NaN where a ray hit nothing."""
