@@ -42,3 +42,11 @@ class ActionMapping:
         a[:4] = (np.asarray(targets, dtype=float) - self._mid) / self._half
         a[4] = (torque_limit - self._tmid) / self._thalf
         return np.clip(a, -1.0, 1.0)
+
+    def mirror(self, action: np.ndarray) -> np.ndarray:
+        """The action for the robot's left-right mirror image: left and right flippers
+        swap (FLIPPER_NAMES order), compliance stays.  Works on a batch too."""
+        a = np.asarray(action)
+        if a.shape[-1] != self.size:
+            raise ValueError(f"action must have {self.size} values (4 flipper targets + compliance), got {a.shape}")
+        return a[..., [1, 0, 3, 2, 4]].copy()

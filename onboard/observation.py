@@ -139,6 +139,32 @@ class ObservationBuilder:
         self._last_heightmap, self._last_cells = np.array(heightmap, dtype=float, copy=True), cells
         return cells
 
+    def mirror(self, obs: np.ndarray) -> np.ndarray:
+        """The observation of the robot's left-right mirror image (reflection y -> -y).
+
+        The robot is left-right symmetric, so a policy that acts on the mirror image
+        must act mirrored.  Roll and the angular rates about x and z change sign
+        (angular velocity is a pseudovector), left and right flippers swap (they share
+        one joint axis and sign convention, robot/urdf.py), the heightmap's columns
+        reverse (column 0 is the leftmost).  Works on a batch (leading axes) too.
+        """
+        o = np.asarray(obs)
+        if o.shape[-1] != self.size:
+            raise ValueError(f"observation has {o.shape[-1]} values, this builder makes {self.size}")
+        m = o.copy()
+        s = self.slices
+        m[..., s["roll_pitch"].start] *= -1.0
+        w = s["angular_velocity"].start
+        m[..., w] *= -1.0
+        m[..., w + 2] *= -1.0
+        for name in ("flipper_position", "flipper_velocity", "flipper_torque", "previous_action"):
+            k = s[name].start
+            m[..., [k, k + 1, k + 2, k + 3]] = o[..., [k + 1, k, k + 3, k + 2]]  # (FLIPPER_NAMES order)
+        if self.heightmap is not None:
+            cells = m[..., s["heightmap"]].reshape(o.shape[:-1] + self.heightmap.shape)
+            m[..., s["heightmap"]] = cells[..., ::-1].reshape(o.shape[:-1] + (-1,))
+        return m
+
     def describe(self) -> list[dict]:
         """The layout as data (exported next to a policy's weights)."""
         return [{"name": n, "start": self.slices[n].start, "size": k} for n, k in self.layout]

@@ -53,8 +53,15 @@ def actor_network(model) -> tuple[list[dict], dict]:
     return layers, tensors
 
 
-def export_model(model_path: str | Path, out_dir: str | Path, vecnormalize_path: str | Path | None = None, run_json: str | Path | None = None) -> Path:
-    """Write ``policy.safetensors`` and ``policy.json`` into ``out_dir``."""
+def export_model(
+    model_path: str | Path,
+    out_dir: str | Path,
+    vecnormalize_path: str | Path | None = None,
+    run_json: str | Path | None = None,
+    mirror_average: bool = False,
+) -> Path:
+    """Write ``policy.safetensors`` and ``policy.json`` into ``out_dir`` (``mirror_average``:
+    the runtime averages the network with its mirror image, policies.runtime)."""
     from safetensors.numpy import save_file
     from stable_baselines3 import A2C, TD3
 
@@ -97,8 +104,31 @@ def export_model(model_path: str | Path, out_dir: str | Path, vecnormalize_path:
         }
     meta["training"] = run
     meta["residual_scale"] = float(run.get("config", {}).get("residual_scale", 0.0) or 0.0)
+    if mirror_average:
+        meta["mirror_average"] = True
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(out / WEIGHTS_NAME))
+    (out / META_NAME).write_text(json.dumps(meta, indent=1))
+    return out
+
+
+def export_mirror_averaged(policy_dir: str | Path, out_dir: str | Path) -> Path:
+    """Copy an exported policy with mirror averaging switched on (policies.runtime): the same
+    weights, acting left-right symmetrically.  The source is validated by the loader first."""
+    import shutil
+
+    from .runtime import _resolve, load_policy
+
+    load_policy(policy_dir)
+    wpath, mpath = _resolve(policy_dir)
+    meta = json.loads(mpath.read_text())
+    if meta.get("mirror_average"):
+        raise ValueError(f"{mpath} is mirror-averaged already")
+    meta["mirror_average"] = True
+    meta["mirror_average_of"] = str(policy_dir)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(wpath, out / WEIGHTS_NAME)
     (out / META_NAME).write_text(json.dumps(meta, indent=1))
     return out

@@ -118,6 +118,11 @@ class ExportedPolicy:
         self.obs_size = int(meta["observation"]["size"])
         # A residual policy corrects the baseline controller (policies.residual).
         self.residual_scale = float(meta.get("residual_scale", 0.0))
+        # Mirror averaging: the network's output is averaged with its mirrored output on the
+        # mirrored observation, so the policy acts left-right symmetrically, as the robot is built.
+        self.mirror_average = bool(meta.get("mirror_average", False))
+        if self.mirror_average:
+            self._builder, self._mapping = self.observation_builder(), self.action_mapping()
         self._baseline = None
         if self.residual_scale > 0:
             from .baseline import BaselineController
@@ -132,8 +137,15 @@ class ExportedPolicy:
         return out
 
     def network(self, obs: np.ndarray) -> np.ndarray:
-        """The exported network alone (for a residual policy: the correction)."""
-        return np.clip(self._forward(obs, self.layers), self.action_low, self.action_high).astype(np.float32)
+        """The exported network alone (for a residual policy: the correction), mirror-averaged
+        if the metadata says so: (f(o) + mirror(f(mirror(o)))) / 2."""
+        out = np.clip(self._forward(obs, self.layers), self.action_low, self.action_high)
+        if self.mirror_average:
+            o = np.asarray(obs, dtype=np.float64).reshape(-1)
+            if o.shape[0] == self.obs_size:  # (a wrong size is refused by _forward above)
+                mirrored = np.clip(self._forward(self._builder.mirror(o), self.layers), self.action_low, self.action_high)
+                out = 0.5 * (out + self._mapping.mirror(mirrored))
+        return out.astype(np.float32)
 
     def pre_squash(self, obs: np.ndarray) -> np.ndarray | None:
         """The network's output before its final tanh, or None if it ends otherwise. Where |x| is

@@ -99,8 +99,8 @@ class FlipperEnv(gym.Env):
 
     # -- gymnasium API ----------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
-        """Options: ``terrain``, ``difficulty``, ``difficulty_range``, ``speed`` override the
-        draws; ``noise_seed`` keeps the seed's course, dynamics and start but gives the
+        """Options: ``terrain``, ``difficulty``, ``difficulty_range``, ``speed``, ``flippers``
+        (four start angles, rad, FLIPPER_NAMES order) override the draws; ``noise_seed`` keeps the seed's course, dynamics and start but gives the
         sensor noise and timing jitter a stream of their own (the same episode, re-run
         as another robot's sensors would see it)."""
         super().reset(seed=seed)
@@ -114,7 +114,9 @@ class FlipperEnv(gym.Env):
         course = build_course(family, difficulty, rng, cfg.terrain, self.sample.terrain_scale)
         self.course = course
         self.world.reset_world(course, self.sample.dynamics)
-        flippers = rng.uniform(*INITIAL_FLIPPERS, size=4)
+        flippers = rng.uniform(*INITIAL_FLIPPERS, size=4)  # (drawn even when overridden: the stream stays the same)
+        if "flippers" in options:
+            flippers = np.asarray(options["flippers"], dtype=float).reshape(4)
         self.world.reset_robot(flippers)
         self.sensors.noise = self.sample.noise
         speed = float(options.get("speed", rng.uniform(*cfg.task.speed)))

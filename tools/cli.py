@@ -103,14 +103,22 @@ def _add_export(sub) -> None:
     p.add_argument("--checkpoint", type=int, default=None, metavar="STEPS", help="with --run: export checkpoints/model_STEPS_steps.zip instead of the final model")
     p.add_argument("--model", default=None, help="a stable-baselines3 zip (instead of --run); a run.json beside it or one folder up is used")
     p.add_argument("--vecnormalize", default=None, help="the run's VecNormalize statistics (with --model)")
+    p.add_argument("--policy", default=None, help="an exported policy folder or 'shipped-td3' / 'shipped-a2c' (with --mirror-average: re-export it)")
+    p.add_argument("--mirror-average", action="store_true", help="the exported policy averages its action with its mirrored action on the mirrored observation (left-right symmetric)")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=_export)
 
 
 def _export(args) -> int:
-    from ..policies.export import export_model
+    from ..policies.export import export_mirror_averaged, export_model
+    from ..policies.runtime import policy_path
     from ..policies.training import checkpoint_files, checkpoint_steps
 
+    if args.policy:
+        if args.run or args.model or not args.mirror_average:
+            raise SystemExit("error: --policy re-exports an exported policy and goes with --mirror-average only")
+        print(f"exported to {export_mirror_averaged(policy_path(args.policy), args.out)}")
+        return 0
     if args.run:
         run = Path(args.run)
         if args.checkpoint is None:
@@ -119,7 +127,7 @@ def _export(args) -> int:
             model, vn = checkpoint_files(run, args.checkpoint)
         if not model.exists():
             raise SystemExit(f"error: no {model}; checkpoints in {run}: {checkpoint_steps(run) or 'none'}")
-        out = export_model(model, args.out, vn if vn.exists() else None, run / "run.json")
+        out = export_model(model, args.out, vn if vn.exists() else None, run / "run.json", args.mirror_average)
     elif args.model:
         if args.checkpoint is not None:
             raise SystemExit("error: --checkpoint goes with --run")
@@ -129,9 +137,9 @@ def _export(args) -> int:
         run_json = next((d / "run.json" for d in (model.parent, model.parent.parent) if (d / "run.json").exists()), None)
         if run_json is None:
             print(f"note: no run.json beside {model} or one folder up: exported without the training config (no residual)")
-        out = export_model(model, args.out, args.vecnormalize, run_json)
+        out = export_model(model, args.out, args.vecnormalize, run_json, args.mirror_average)
     else:
-        raise SystemExit("error: give --run or --model")
+        raise SystemExit("error: give --run, --model or --policy")
     print(f"exported to {out}")
     return 0
 

@@ -66,3 +66,43 @@ def test_non_finite_state_values_reach_the_policy_as_zeros():
     assert obs[b.slices["roll_pitch"]][0] == 0.0
     assert np.array_equal(obs[b.slices["flipper_torque"]][:2], [0.0, 0.0])
     assert obs[b.slices["flipper_torque"]][2] > 0.0
+
+
+def test_mirroring_twice_is_the_identity_and_swaps_left_and_right():
+    from flipperctl.onboard import ActionMapping
+
+    b = ObservationBuilder(heightmap=HeightmapSpec())
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(3, b.size)).astype(np.float32)
+    m = b.mirror(obs)
+    np.testing.assert_array_equal(b.mirror(m), obs)
+    s = b.slices
+    np.testing.assert_array_equal(m[:, s["roll_pitch"]], obs[:, s["roll_pitch"]] * [-1, 1])
+    np.testing.assert_array_equal(m[:, s["angular_velocity"]], obs[:, s["angular_velocity"]] * [-1, 1, -1])
+    k = s["flipper_position"].start
+    np.testing.assert_array_equal(m[:, k : k + 4], obs[:, [k + 1, k, k + 3, k + 2]])
+    nx, ny = b.heightmap.shape
+    hm = obs[:, s["heightmap"]].reshape(3, nx, ny)
+    np.testing.assert_array_equal(m[:, s["heightmap"]].reshape(3, nx, ny)[:, :, 0], hm[:, :, ny - 1])
+    np.testing.assert_array_equal(m[:, s["forward_speed"]], obs[:, s["forward_speed"]])
+    mapping = ActionMapping()
+    a = np.array([0.1, -0.2, 0.3, -0.4, 0.5], np.float32)
+    np.testing.assert_array_equal(mapping.mirror(a), np.array([-0.2, 0.1, -0.4, 0.3, 0.5], np.float32))
+    np.testing.assert_array_equal(mapping.mirror(mapping.mirror(a)), a)
+
+
+def test_the_baseline_acts_mirrored_on_a_mirrored_observation():
+    """The baseline is left-right symmetric; this pins the mirror maps to its conventions."""
+    from flipperctl.onboard import ActionMapping
+    from flipperctl.policies.baseline import BaselineController
+
+    b, mapping = ObservationBuilder(heightmap=HeightmapSpec()), ActionMapping()
+    base = BaselineController(b, mapping)
+    rng = np.random.default_rng(1)
+    nx, ny = b.heightmap.shape
+    for _ in range(20):
+        obs = np.zeros(b.size, np.float32)
+        obs[:2] = rng.uniform(-0.4, 0.4, 2)
+        step = np.where(np.arange(nx)[:, None] > rng.integers(10, 18), rng.uniform(-0.3, 0.3), 0.0)
+        obs[b.slices["heightmap"]] = (step + rng.uniform(-0.05, 0.05, (nx, ny)) * (np.arange(ny) < 3)).ravel()
+        np.testing.assert_allclose(base(b.mirror(obs)), mapping.mirror(base(obs)), atol=1e-6)

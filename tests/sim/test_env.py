@@ -247,3 +247,31 @@ def test_heightmap_rays_in_the_terrain_only_client_match_the_physics_world():
                 assert np.mean(np.abs(boxes - exact) <= 1e-5) > 0.99, (terrain, seed)
         finally:
             env.close()
+
+
+def test_the_mirrored_command_from_the_mirrored_start_gives_the_mirrored_observations():
+    """Pins ObservationBuilder.mirror to the simulator's frames: one front flipper pushed hard
+    down rolls the robot one way; the other front flipper, from the mirrored start, the other."""
+    quiet = {k: 0.0 for k in ("gyro_noise", "gyro_bias", "accel_noise", "accel_bias", "orientation_noise",
+                              "flipper_encoder_noise", "torque_noise", "track_speed_noise", "heightmap_noise", "heightmap_dropout")}
+    start = np.array([0.5, -0.1, 0.3, 0.05])
+    action = np.array([-1.0, 0.2, 0.5, -0.3, 0.4], np.float32)
+
+    def run(flippers, a):
+        env = FlipperEnv(config={"sensors": quiet}, terrain="flat", randomize=False)
+        try:
+            obs, _ = env.reset(seed=1, options={"flippers": flippers})
+            out = [obs]
+            for _ in range(40):
+                out.append(env.step(a)[0])
+            return np.array(out), env.builder, env.mapping
+        finally:
+            env.close()
+
+    left, builder, mapping = run(start, action)
+    right, _, _ = run(start[[1, 0, 3, 2]], mapping.mirror(action))
+    s = builder.slices
+    assert left[-1, 0] > 0.2 and right[-1, 0] < -0.2  # rolled, to opposite sides
+    mirrored = builder.mirror(left)
+    for name, tol in (("roll_pitch", 0.03), ("flipper_position", 0.02), ("previous_action", 1e-5), ("heightmap", 0.005)):
+        np.testing.assert_allclose(right[:, s[name]], mirrored[:, s[name]], atol=tol, err_msg=name)
