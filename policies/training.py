@@ -62,6 +62,8 @@ class TrainConfig:
     # TD3: weight of mean(u^2) added to the actor's loss, u its output before the tanh
     # (add_pre_tanh_penalty); 0 leaves SB3's loss as it is.
     pre_tanh_penalty: float = 0.0
+    # TD3: store every transition and its left-right mirror image (policies.mirror).
+    mirror_augment: bool = False
     eval_every: int = 25_000
     eval_episodes: int = 10
     eval_seed: int = 10_000  # held-out: training episodes are seeded from the run seed
@@ -98,6 +100,8 @@ class TrainConfig:
             raise ValueError(f"pre_tanh_penalty is for algo 'td3' (its actor ends in a tanh); got algo {self.algo!r}")
         if self.pre_tanh_penalty < 0:
             raise ValueError(f"pre_tanh_penalty must be >= 0; got {self.pre_tanh_penalty}")
+        if self.mirror_augment and self.algo != "td3":
+            raise ValueError(f"mirror_augment is for algo 'td3' (it fills a replay buffer); got algo {self.algo!r}")
         if self.n_envs < 1:
             raise ValueError(f"n_envs must be >= 1; got {self.n_envs}")
         weights = RewardConfig(preset=self.reward, weights=dict(self.reward_weights)).resolved()  # names the bad term
@@ -206,6 +210,11 @@ def train(
     elif correlation_steps != 1:
         raise ValueError("action_noise_correlation_steps needs action_noise_sigma")
     policy_kwargs = hp.pop("policy_kwargs", {})
+    if config.mirror_augment:
+        from .mirror import MirroredReplayBuffer
+
+        hp["replay_buffer_class"] = MirroredReplayBuffer
+        hp["replay_buffer_kwargs"] = {"builder": venv.get_attr("builder", indices=[0])[0]}
     if latest is not None:
         model = algo_cls.load(str(latest[0]), env=venv, device="cpu", tensorboard_log=str(out / "tb"))
         rb = out / "checkpoints" / f"replay_buffer_{latest[1]}_steps.pkl"

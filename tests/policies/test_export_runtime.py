@@ -128,6 +128,39 @@ def test_residual_policy_exports_baseline_plus_scaled_network(trained, tmp_path)
     assert policy.residual_scale == 0.5
 
 
+def test_mirror_averaged_policy_is_left_right_symmetric_and_matches_stable_baselines3(trained, tmp_path):
+    """policy(o) = baseline(o) + scale * (net(o) + mirror(net(mirror(o)))) / 2, with net the SB3
+    actor; so policy(mirror(o)) = mirror(policy(o)) exactly, while the plain export is not."""
+    from flipperctl.policies.baseline import BaselineController
+    from flipperctl.policies.residual import combine
+    from flipperctl.tools.cli import main
+
+    model, venv, root = trained["td3"]
+    (root / "res_run.json").write_text(json.dumps({"algo": "td3", "config": {"residual_scale": 0.5}}))
+    plain = load_policy(export_model(root / "td3.zip", tmp_path / "plain", root / "td3_vn.pkl", root / "res_run.json"))
+    mirrored = load_policy(export_model(root / "td3.zip", tmp_path / "m", root / "td3_vn.pkl", root / "res_run.json", mirror_average=True))
+    # Re-exporting the plain export gives the same policy (the weights are copied).
+    assert main(["export", "--policy", str(tmp_path / "plain"), "--mirror-average", "--out", str(tmp_path / "again")]) == 0
+    again = load_policy(tmp_path / "again")
+    assert main(["export", "--policy", str(tmp_path / "again"), "--mirror-average", "--out", str(tmp_path / "twice")]) == 2
+    assert not (tmp_path / "twice").exists()  # refused: mirror-averaged already
+    b, mapping = mirrored.observation_builder(), mirrored.action_mapping()
+    base = BaselineController(b, mapping)
+    rng = np.random.default_rng(2)
+    rms = venv.obs_rms
+    asymmetry = 0.0
+    for _ in range(50):
+        obs = (rms.mean + np.sqrt(rms.var) * rng.normal(0.0, 1.0, rms.mean.shape)).astype(np.float32)
+        net, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
+        net_m, _ = model.predict(venv.normalize_obs(b.mirror(obs)), deterministic=True)
+        expected = combine(base(obs), 0.5 * (net + mapping.mirror(net_m)), 0.5)
+        np.testing.assert_allclose(mirrored(obs), expected, atol=1e-5)
+        np.testing.assert_array_equal(again(obs), mirrored(obs))
+        np.testing.assert_allclose(mirrored(b.mirror(obs)), mapping.mirror(mirrored(obs)), atol=1e-6)
+        asymmetry = max(asymmetry, float(np.abs(plain(b.mirror(obs)) - mapping.mirror(plain(obs))).max()))
+    assert asymmetry > 1e-3  # the plain network is not symmetric: the check above means something
+
+
 def test_cli_export_of_a_checkpoint_keeps_the_runs_residual_scale(trained, tmp_path):
     """`flipper export` of a checkpoint, by --run --checkpoint or by --model inside a
     run's checkpoints/ folder, takes the run's run.json (a residual policy exported

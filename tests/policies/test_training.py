@@ -336,3 +336,38 @@ def test_bench_td3_learner_times_gradient_steps_and_refuses_zero_threads(capsys)
     assert len(ms) == 2 and all(m > 0 for m in ms)
     assert bench_td3_learner.main(["--threads", "0"]) == 2
     assert "must be >= 1" in capsys.readouterr().err
+
+
+def test_mirror_augment_stores_every_transition_and_its_mirror_image(tmp_path):
+    import pickle
+
+    import numpy as np
+
+    from flipperctl.onboard import ActionMapping, ObservationBuilder
+
+    path = tmp_path / "mirror.toml"
+    path.write_text(TINY.replace('reward = "dense"', 'reward = "dense"\nmirror_augment = true'))
+    out = tmp_path / "run"
+    train(TrainConfig.load(path), out, seed=2, timesteps=500, progress_bar=False)
+    with open(out / "checkpoints" / "replay_buffer_500_steps.pkl", "rb") as f:  # (written by this test's run)
+        buf = pickle.load(f)
+    n = buf.pos
+    assert n % 2 == 0 and 990 <= n <= 1000  # two rows per step (the checkpoint is saved around step 500)
+    builder, mapping = ObservationBuilder(), ActionMapping()
+    obs, mirrored = buf.observations[0:n:2, 0], buf.observations[1:n:2, 0]
+    np.testing.assert_array_equal(mirrored, builder.mirror(obs))
+    np.testing.assert_array_equal(buf.next_observations[1:n:2, 0], builder.mirror(buf.next_observations[0:n:2, 0]))
+    np.testing.assert_array_equal(buf.actions[1:n:2, 0], mapping.mirror(buf.actions[0:n:2, 0]))
+    np.testing.assert_array_equal(buf.rewards[1:n:2], buf.rewards[0:n:2])
+    # Raw observations, not VecNormalize's (SB3 normalises on sampling): the forward speed
+    # command is the operator's, a fraction of the top speed, one value per episode
+    # (normalised, it would spread around 0).
+    speed = obs[:, builder.slices["commanded_speed"]]
+    assert np.all((speed > 0.3) & (speed <= 1)) and len(np.unique(speed)) <= 10
+
+
+def test_mirror_augment_is_refused_for_a2c(tmp_path):
+    path = tmp_path / "a2c.toml"
+    path.write_text('algo = "a2c"\nmirror_augment = true\n')
+    with pytest.raises(ValueError, match="mirror_augment is for algo 'td3'"):
+        TrainConfig.load(path)

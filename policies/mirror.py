@@ -1,0 +1,34 @@
+"""Left-right mirror augmentation of TD3's replay buffer.
+
+The robot, its sensors and the rewards are left-right symmetric, so every transition
+has a mirror image that is just as real: the world reflected (y -> -y), the left and
+right flippers swapped (onboard.ObservationBuilder.mirror, ActionMapping.mirror).
+Storing both doubles what each simulated step teaches and gives the critic and actor
+no reason to treat a symmetric flight of stairs asymmetrically (the sixth session's
+TD3s did).  The buffer stores raw observations (SB3 normalises them on sampling when
+VecNormalize is used), and mirroring acts on raw observations.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from stable_baselines3.common.buffers import ReplayBuffer
+
+from ..onboard import ActionMapping, ObservationBuilder
+
+
+class MirroredReplayBuffer(ReplayBuffer):
+    """A ReplayBuffer that stores every transition twice: as it happened and mirrored."""
+
+    def __init__(self, *args, builder: ObservationBuilder, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        if self.obs_shape != (builder.size,):
+            raise ValueError(f"observation shape {self.obs_shape} does not match the builder's layout ({builder.size} values)")
+        if self.action_dim != 5:
+            raise ValueError(f"mirroring needs the 5-value flipper action, got {self.action_dim} values")
+        self.builder = builder
+        self.mapping = ActionMapping(builder.robot)
+
+    def add(self, obs: np.ndarray, next_obs: np.ndarray, action: np.ndarray, reward: np.ndarray, done: np.ndarray, infos: list[dict]) -> None:
+        super().add(obs, next_obs, action, reward, done, infos)
+        super().add(self.builder.mirror(obs), self.builder.mirror(next_obs), self.mapping.mirror(action), reward, done, infos)
