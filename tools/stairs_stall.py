@@ -14,6 +14,10 @@ that ends stuck, reads at its last step:
 
     python -m flipperctl.tools.stairs_stall --policy baseline --difficulties 0.5 0.7 0.9 1.0 --episodes 10
 
+For every difficulty it also reports the flipper stance while climbing: the four flipper
+angles averaged over the steps with the nose up more than 15 deg, and how far left and right
+differ there. A flight of stairs is left-right symmetric, and so is the robot.
+
 `--flat-belt-normals` runs the same episodes with traction.flat_belt_normals on (sim.tracks).
 """
 
@@ -27,6 +31,7 @@ import sys
 import numpy as np
 
 STALL_WINDOW = 20  # control steps averaged for the belt slip (1 s at 20 Hz)
+CLIMBING_PITCH = math.radians(-15.0)  # nose up beyond this: on the flight (pitch > 0 is nose down)
 
 
 def stall_state(env) -> dict:
@@ -56,13 +61,15 @@ def sweep(policy_spec: str, difficulties: list[float], episodes: int, seed: int,
         env = make_eval_env("stairs_up", (d, d), config=config)
         try:
             policy = resolve_policy(policy_spec, env)
-            goals, stalls = 0, []
+            goals, stalls, climbing = 0, [], []
             for k in range(episodes):
                 obs, _ = env.reset(seed=seed + k)
                 slip_share, done, info = [], False, {}
                 while not done:
                     obs, _, terminated, truncated, info = env.step(policy(obs))
                     done = terminated or truncated
+                    if info["pitch"] < CLIMBING_PITCH:
+                        climbing.append(info["flipper_position"])
                     traction = env.unwrapped.world.traction
                     belt = float(np.abs(traction.track_speed).mean())
                     slip_share.append(float(np.abs(traction.last_belt_slip).mean()) / belt if belt > 1e-3 else 0.0)
@@ -71,8 +78,18 @@ def sweep(policy_spec: str, difficulties: list[float], episodes: int, seed: int,
                     stalls.append({"seed": seed + k, "slip_share": float(np.mean(slip_share[-STALL_WINDOW:])), **stall_state(env)})
         finally:
             env.close()
-        rows.append({"difficulty": d, "episodes": episodes, "goals": goals, "stuck": stalls})
+        rows.append({"difficulty": d, "episodes": episodes, "goals": goals, "stuck": stalls, **stance(climbing)})
     return rows
+
+
+def stance(flipper_positions: list[np.ndarray]) -> dict:
+    """Mean flipper angles (deg, FLIPPER_NAMES order) over the climbing steps, and the mean
+    left-right difference |left - right| over front and rear pairs (deg)."""
+    if not flipper_positions:
+        return {"climbing_steps": 0, "stance_deg": None, "left_right_deg": None}
+    q = np.degrees(np.asarray(flipper_positions))
+    lr = 0.5 * (np.abs(q[:, 0] - q[:, 1]) + np.abs(q[:, 2] - q[:, 3]))
+    return {"climbing_steps": len(q), "stance_deg": q.mean(axis=0).round(1).tolist(), "left_right_deg": round(float(lr.mean()), 1)}
 
 
 def _median(stalls: list[dict], key: str) -> float:
@@ -81,8 +98,8 @@ def _median(stalls: list[dict], key: str) -> float:
 
 def table(rows: list[dict]) -> str:
     lines = [
-        "| difficulty | stair angle | reached the goal | stuck | tan(angle) / mu_long of the stuck (range) | belt slip / belt speed, last second (median) | largest normal tilt off the belly normal (median) | normal forces along the slope / weight (median) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| difficulty | stair angle | reached the goal | stuck | tan(angle) / mu_long of the stuck (range) | belt slip / belt speed, last second (median) | largest normal tilt off the belly normal (median) | normal forces along the slope / weight (median) | flippers while climbing, FL FR RL RR (deg) | left-right difference while climbing (deg) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         s = r["stuck"]
@@ -92,6 +109,7 @@ def table(rows: list[dict]) -> str:
         lines.append(
             f"| {r['difficulty']:.2f} | {angle} | {r['goals']} / {r['episodes']} | {len(s)} | {need} | "
             + (f"{_median(s, 'slip_share'):.2f} | {_median(s, 'max_normal_tilt_deg'):.1f} deg | {_median(s, 'normal_force_along_slope'):+.3f} |" if s else " | | |")
+            + (f" {' '.join(f'{a:.0f}' for a in r['stance_deg'])} | {r['left_right_deg']:.1f} |" if r["climbing_steps"] else " | |")
         )
     return "\n".join(lines)
 

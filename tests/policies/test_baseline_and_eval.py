@@ -189,6 +189,10 @@ def test_stairs_stall_reports_how_stuck_episodes_end(tmp_path, capsys):
         assert abs(s["normal_force_along_slope"]) < 1.0
         mu = math.tan(math.radians(s["angle_deg"])) / s["friction_needed"]
         assert 0.5 < mu < 1.5  # the episode's belt friction, about the nominal 0.95
+    # The baseline commands the same angle left and right: its stance on the flight is symmetric.
+    assert row["climbing_steps"] > 20 and len(row["stance_deg"]) == 4
+    assert row["left_right_deg"] < 3.0, row["stance_deg"]
+    assert stairs_stall.stance([np.radians([10.0, 30.0, -5.0, 5.0])]) == {"climbing_steps": 1, "stance_deg": [10.0, 30.0, -5.0, 5.0], "left_right_deg": 15.0}
     with pytest.raises(SystemExit):
         stairs_stall.main(["--episodes", "0"])
     with pytest.raises(SystemExit):
