@@ -208,6 +208,9 @@ def test_shipped_readme_names_the_checkpoint_it_was_shipped_at():
     assert "--name td3_mixed --checkpoint 150000\n" in fixed and "given with --checkpoint" in fixed
     best = readme("td3_mixed", meta, 150000, {})
     assert "--name td3_mixed\n" in best and "highest held-out success" in best
+    mirrored = readme("td3_mixed", meta, 150000, {}, which="150000", mirror_average=True)
+    assert "--checkpoint 150000 --mirror-average\n" in mirrored and "mirror-averaged" in mirrored
+    assert "mirror" not in fixed
 
 
 def test_evaluation_reports_how_far_a_residual_network_pulls(trained, tmp_path):
