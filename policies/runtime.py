@@ -139,12 +139,11 @@ class ExportedPolicy:
     def network(self, obs: np.ndarray) -> np.ndarray:
         """The exported network alone (for a residual policy: the correction), mirror-averaged
         if the metadata says so: (f(o) + mirror(f(mirror(o)))) / 2."""
-        out = np.clip(self._forward(obs, self.layers), self.action_low, self.action_high)
+        out = np.clip(self._forward(obs, self.layers), self.action_low, self.action_high)  # (refuses a wrong size)
         if self.mirror_average:
-            o = np.asarray(obs, dtype=np.float64).reshape(-1)
-            if o.shape[0] == self.obs_size:  # (a wrong size is refused by _forward above)
-                mirrored = np.clip(self._forward(self._builder.mirror(o), self.layers), self.action_low, self.action_high)
-                out = 0.5 * (out + self._mapping.mirror(mirrored))
+            mirrored_obs = self._builder.mirror(np.asarray(obs, dtype=np.float64).reshape(-1))
+            mirrored = np.clip(self._forward(mirrored_obs, self.layers), self.action_low, self.action_high)
+            out = 0.5 * (out + self._mapping.mirror(mirrored))
         return out.astype(np.float32)
 
     def pre_squash(self, obs: np.ndarray) -> np.ndarray | None:

@@ -100,9 +100,10 @@ class FlipperEnv(gym.Env):
     # -- gymnasium API ----------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         """Options: ``terrain``, ``difficulty``, ``difficulty_range``, ``speed``, ``flippers``
-        (four start angles, rad, FLIPPER_NAMES order) override the draws; ``noise_seed`` keeps the seed's course, dynamics and start but gives the
-        sensor noise and timing jitter a stream of their own (the same episode, re-run
-        as another robot's sensors would see it)."""
+        (four start angles, rad, FLIPPER_NAMES order) override the draws; ``noise_seed``
+        keeps the seed's course, dynamics and start but gives the sensor noise and timing
+        jitter a stream of their own (the same episode, re-run as another robot's sensors
+        would see it)."""
         super().reset(seed=seed)
         rng = self.np_random
         cfg = self.config
