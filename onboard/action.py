@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..robot import DEFAULT_ROBOT, RobotDescription
+from ..robot import DEFAULT_ROBOT, MIRRORED_FLIPPERS, RobotDescription
 from .config import ActionSpec
 
 
@@ -49,4 +49,4 @@ class ActionMapping:
         a = np.asarray(action)
         if a.shape[-1] != self.size:
             raise ValueError(f"action must have {self.size} values (4 flipper targets + compliance), got {a.shape}")
-        return a[..., [1, 0, 3, 2, 4]].copy()
+        return a[..., [*MIRRORED_FLIPPERS, 4]]  # (fancy indexing copies)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..robot import DEFAULT_ROBOT, RobotDescription
+from ..robot import DEFAULT_ROBOT, MIRRORED_FLIPPERS, RobotDescription
 from .state import EstimatedState
 
 
@@ -159,7 +159,7 @@ class ObservationBuilder:
         m[..., w + 2] *= -1.0
         for name in ("flipper_position", "flipper_velocity", "flipper_torque", "previous_action"):
             k = s[name].start
-            m[..., [k, k + 1, k + 2, k + 3]] = o[..., [k + 1, k, k + 3, k + 2]]  # (FLIPPER_NAMES order)
+            m[..., k : k + 4] = o[..., [k + i for i in MIRRORED_FLIPPERS]]
         if self.heightmap is not None:
             cells = m[..., s["heightmap"]].reshape(o.shape[:-1] + self.heightmap.shape)
             m[..., s["heightmap"]] = cells[..., ::-1].reshape(o.shape[:-1] + (-1,))

@@ -121,13 +121,12 @@ class ExportedPolicy:
         # Mirror averaging: the network's output is averaged with its mirrored output on the
         # mirrored observation, so the policy acts left-right symmetrically, as the robot is built.
         self.mirror_average = bool(meta.get("mirror_average", False))
-        if self.mirror_average:
-            self._builder, self._mapping = self.observation_builder(), self.action_mapping()
+        self._builder, self._mapping = self.observation_builder(), self.action_mapping()
         self._baseline = None
         if self.residual_scale > 0:
             from .baseline import BaselineController
 
-            self._baseline = BaselineController(self.observation_builder(), self.action_mapping(), self.control_hz)
+            self._baseline = BaselineController(self._builder, self._mapping, self.control_hz)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         out = self.network(obs)

@@ -3,6 +3,7 @@
 from .description import (
     DEFAULT_ROBOT,
     FLIPPER_NAMES,
+    MIRRORED_FLIPPERS,
     TRACK_NAMES,
     BodySpec,
     FlipperSpec,
@@ -14,6 +15,7 @@ from .description import (
 __all__ = [
     "DEFAULT_ROBOT",
     "FLIPPER_NAMES",
+    "MIRRORED_FLIPPERS",
     "TRACK_NAMES",
     "BodySpec",
     "FlipperSpec",

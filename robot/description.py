@@ -131,6 +131,10 @@ class FlipperSpec:
 # Joint order used everywhere: actions, observations, CAN node tables, logs.
 FLIPPER_NAMES: tuple[str, ...] = ("front_left", "front_right", "rear_left", "rear_right")
 TRACK_NAMES: tuple[str, ...] = ("left", "right")
+# Index in FLIPPER_NAMES of each flipper's left-right mirror image (front_left <-> front_right, ...).
+MIRRORED_FLIPPERS: tuple[int, ...] = tuple(
+    FLIPPER_NAMES.index(n.replace("left", "@").replace("right", "left").replace("@", "right")) for n in FLIPPER_NAMES
+)
 
 
 @dataclass(frozen=True)
