@@ -101,6 +101,10 @@ class TimingConfig:
     # (no start-up cost, but a CPU-bound pure-Python policy takes the GIL from the cycle:
     # a policy busy for 60 ms per call made 247 of 2500 cycles overrun).
     policy_runner: str = "process"
+    # How many nice levels below the controller the policy process runs (0-19). SCHED_FIFO
+    # puts the cycle first where it is granted; this does where it is not (a test machine,
+    # an unprivileged user): a late policy is held and counted, a late cycle is a stop.
+    policy_nice: int = 10
     # s: how long a cycle waits, after its RPDOs, for the policy's answer. A policy that
     # answers within it is used from the next cycle on (as if it ran in the cycle); a
     # slower one from the cycle that finds its answer. Policy work never sits between
@@ -121,6 +125,7 @@ class TimingConfig:
         _check(self.tpdo_wait < 0.8 / self.cycle_hz, "timing.tpdo_wait", f"must be well inside one cycle ({1.0 / self.cycle_hz} s), got {self.tpdo_wait}")
         _check(0.0 <= self.spin < 0.5 / self.cycle_hz, "timing.spin", f"must be in [0, half a cycle), got {self.spin}")
         _check(0.0 <= self.policy_wait < 0.5 / self.cycle_hz, "timing.policy_wait", f"must be in [0, half a cycle), got {self.policy_wait}")
+        _check(isinstance(self.policy_nice, int) and 0 <= self.policy_nice <= 19, "timing.policy_nice", f"must be an int in [0, 19], got {self.policy_nice!r}")
         _check(self.policy_runner in POLICY_RUNNERS, "timing.policy_runner", f"must be one of {', '.join(POLICY_RUNNERS)}, got {self.policy_runner!r}")
 
     @property

@@ -243,7 +243,7 @@ class FlipperController:
         """Bus up and every node set up by SDO; ends with the nodes OPERATIONAL."""
         self._require(Lifecycle.UNCONFIGURED)
         cfg = self.config
-        self._runner = make_policy_runner(self.policy, cfg.timing.policy_runner if self.realtime else "cycle")
+        self._runner = make_policy_runner(self.policy, cfg.timing.policy_runner if self.realtime else "cycle", cfg.timing.policy_nice)
         self.drives, self.imu = {}, None
         own = cfg.bus.receive_own_messages or self.can_log_path is not None
         bus = open_bus(cfg.bus, own)

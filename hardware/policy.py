@@ -176,12 +176,14 @@ def _call_policy(policy: Policy, obs: np.ndarray) -> tuple[np.ndarray | None, st
     return raw, error, time.perf_counter() - t0
 
 
-def _serve(conn: Any, policy: Policy) -> None:
+def _serve(conn: Any, policy: Policy, nice: int = 0) -> None:
     """The policy process: answer observations until told to stop (None) or orphaned."""
     try:  # under SCHED_FIFO the parent's policy is inherited: give it up, the cycle must preempt us
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     except (AttributeError, OSError):
         pass
+    if nice > 0:  # without SCHED_FIFO, too: a busy policy loses the CPU to the cycle, never the reverse
+        os.nice(nice)
     conn.send("ready")
     while True:
         try:
@@ -200,7 +202,7 @@ class ProcessPolicyRunner:
     scheduling it is preempted whenever the (SCHED_FIFO) cycle is runnable. The
     policy object is pickled into it; its answers cost a pipe round trip."""
 
-    def __init__(self, policy: Policy, start_timeout: float = 60.0) -> None:
+    def __init__(self, policy: Policy, start_timeout: float = 60.0, nice: int = 0) -> None:
         self.overruns = 0
         self._tag: Any = None
         self._busy = False
@@ -208,7 +210,7 @@ class ProcessPolicyRunner:
         self._dead_reported = False
         ctx = multiprocessing.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, policy), name="flipper-policy", daemon=True)
+        self._proc = ctx.Process(target=_serve, args=(child, policy, nice), name="flipper-policy", daemon=True)
         self._proc.start()
         child.close()
         if not self._conn.poll(start_timeout):
@@ -277,10 +279,11 @@ class ProcessPolicyRunner:
         self._conn.close()
 
 
-def make_policy_runner(policy: Policy, where: str) -> "PolicyRunner | ProcessPolicyRunner":
-    """``where``: "process", "thread" (hardware.config.POLICY_RUNNERS) or "cycle" (in place, lockstep)."""
+def make_policy_runner(policy: Policy, where: str, nice: int = 0) -> "PolicyRunner | ProcessPolicyRunner":
+    """``where``: "process", "thread" (hardware.config.POLICY_RUNNERS) or "cycle" (in place, lockstep);
+    ``nice``: how much lower the policy process runs than the controller (timing.policy_nice)."""
     if where == "process":
-        return ProcessPolicyRunner(policy)
+        return ProcessPolicyRunner(policy, nice=nice)
     if where in ("thread", "cycle"):
         return PolicyRunner(policy, threaded=where == "thread")
     raise ValueError(f"policy runner must be 'process', 'thread' or 'cycle'; got {where!r}")

@@ -52,3 +52,31 @@ def test_an_unknown_policy_runner_is_refused():
         TimingConfig(policy_runner="gpu").validate()
     with pytest.raises(ValueError, match="policy runner"):
         make_policy_runner(ConstantPolicy(ACTION), "gpu")
+
+
+class _ReportsItsNiceness:
+    """A policy whose action is its own process's nice level (os.nice(0) reads it)."""
+
+    def __call__(self, obs):
+        import os
+
+        return np.array([os.nice(0)] * 5, dtype=np.float32)
+
+
+def test_the_policy_process_runs_below_the_controller():
+    # Where SCHED_FIFO is refused, only the nice level keeps a busy policy off the cycle's CPU.
+    import os
+
+    runner = make_policy_runner(_ReportsItsNiceness(), "process", nice=TimingConfig().policy_nice)
+    try:
+        assert runner.submit(OBS, 0) and runner.wait(30.0)
+        _, action, _ = runner.take()
+        assert action[0] == min(19, os.nice(0) + TimingConfig().policy_nice) and TimingConfig().policy_nice > 0
+    finally:
+        runner.close()
+
+
+@pytest.mark.parametrize("nice", [-1, 20, 2.5])
+def test_a_policy_nice_level_out_of_range_is_refused(nice):
+    with pytest.raises(HardwareConfigError, match="policy_nice"):
+        TimingConfig(policy_nice=nice).validate()

@@ -136,7 +136,9 @@ def test_drive_fault_stops_all_drives_and_reports_which_and_why(robot, make_cont
     ctl = _armed(make_controller, ConstantPolicy([0.5, 0.5, 0.5, 0.5, 1.0]), speed=0.3)
     for _ in range(150):
         ctl.step()
-    assert np.all(ctl.reading.track_velocity > 0.25)
+    # (This once failed, 1 run of about 50: what the controller saw then, to find out why.)
+    assert np.all(ctl.reading.track_velocity > 0.25), (ctl.reading.track_velocity, ctl.track_command, ctl.supervisor.state,
+                                                       [e.as_dict() for e in ctl.supervisor.events], ctl.report()["timing"])
     robot.drive("right").inject_fault(p.EMCY_OVERCURRENT, "overcurrent")
     for _ in range(5):
         ctl.step()
