@@ -102,6 +102,11 @@ class TrackTraction:
         self._damping = params.damping_ratio * self.total_mass / self.dt
         self._mu = (params.mu_long * params.traction_scale, params.mu_lat * params.traction_scale)
 
+    @property
+    def friction(self) -> tuple[float, float]:
+        """The belt's friction coefficients (along, across) this episode: traction_scale applied."""
+        return self._mu
+
     def reset(self) -> None:
         self.track_speed[:] = [0.0, 0.0]
         self._prev = None

@@ -44,7 +44,7 @@ def stall_state(env) -> dict:
     weight = world.total_mass * world.physics.gravity
     tilt = np.degrees(np.arccos(np.clip(normals @ belly, -1.0, 1.0))) if len(forces) else np.zeros(0)
     angle = u.course.segments[0].params["angle_deg"]
-    mu_long = world.traction.params.mu_long * world.traction.params.traction_scale
+    mu_long = world.traction.friction[0]
     return {
         "angle_deg": float(angle),
         "friction_needed": math.tan(math.radians(angle)) / mu_long,
