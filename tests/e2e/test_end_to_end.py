@@ -156,7 +156,9 @@ def _slow_policy_failures(rec: dict) -> list:
     }
     failed = [name for name, ok in checks.items() if not ok]
     if failed:
-        return [failed, report["safety"]["events"], report["implausible_tpdos"], timing]
+        # What the receive path saw: a TPDO that stopped coming, was dropped as implausible or
+        # made a listener raise (a stale TPDO2 with a fresh TPDO1 was seen once in CI).
+        return [failed, report["safety"]["events"], report["implausible_tpdos"], rec["frames_final"], timing]
     return []
 
 
