@@ -184,7 +184,6 @@ class VirtualRobot:
             self.malformed += 1
             return
         with self._lock:
-            self.sync_count += 1
             cmd = PlantCommand(
                 flipper_position=np.zeros(4), flipper_velocity=np.zeros(4),
                 flipper_torque_limit=np.zeros(4), track_velocity=np.zeros(2),
@@ -212,11 +211,11 @@ class VirtualRobot:
                 every += e
                 sometimes += s
         send = self.network.send_message if self.network is not None else None
-        if send is None:
-            return
-        # Every-n-th-SYNC frames first: once the every-cycle ones are in, all are.
-        for cob, payload in sometimes + every:
-            send(cob, payload)
+        if send is not None:
+            # Every-n-th-SYNC frames first: once the every-cycle ones are in, all are.
+            for cob, payload in sometimes + every:
+                send(cob, payload)
+        self.sync_count += 1  # counted once acted on and answered: a test can wait for it
 
     # -- internals ------------------------------------------------------------
     def _advance(self, now: float) -> None:

@@ -27,13 +27,18 @@ def master(robot, config):
     net.disconnect()
 
 
-def _sync(net, n: int = 1) -> None:
+def _sync(net, robot, n: int = 1) -> None:
+    """Send ``n`` SYNCs; after each, wait until the robot has acted on it and sent its
+    answers (a fixed sleep alone lost that race on a loaded machine), then give the
+    master's receive thread a moment to take the answers in."""
     for _ in range(n):
+        expected = robot.sync_count + 1
         net.sync.transmit()
+        assert wait_for(lambda: robot.sync_count >= expected, 2.0), "the virtual robot did not answer a SYNC within 2 s"
         time.sleep(0.003)
 
 
-def _enable(net, node, mode: int) -> None:
+def _enable(net, robot, node, mode: int) -> None:
     """Set up by SDO like the controller does (default mapping from the EDS), then enable."""
     node.sdo[p.MODES_OF_OPERATION].raw = mode
     node.tpdo.read(from_od=True)
@@ -48,13 +53,13 @@ def _enable(net, node, mode: int) -> None:
     net.nmt.state = "OPERATIONAL"
     time.sleep(0.01)
     for _ in range(6):
-        _sync(net)
+        _sync(net, robot)
         node.rpdo_pointers[p.CONTROLWORD].raw = p.controlword_towards(node.state, p.OPERATION_ENABLED)
         if p.TARGET_POSITION in node.rpdo_pointers:
             node.rpdo_pointers[p.TARGET_POSITION].raw = node.tpdo_values.get(p.POSITION_ACTUAL, 0)
             node.rpdo_pointers[p.MAX_TORQUE].raw = 1000
         node.rpdo[1].transmit()
-    _sync(net, 2)
+    _sync(net, robot, 2)
 
 
 def _flipper_vmax_counts() -> int:
@@ -78,7 +83,7 @@ def test_identity_and_sdo_aborts(master, robot):
 
 def test_state_machine_walk_and_statusword(master, robot):
     net, nodes = master
-    _enable(net, nodes[1], p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
+    _enable(net, robot, nodes[1], p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
     assert robot.drive("front_left").state == p.OPERATION_ENABLED
     assert nodes[1].state == p.OPERATION_ENABLED
     assert [s for _, s in robot.drive("front_left").state_times][-3:] == [p.READY_TO_SWITCH_ON, p.SWITCHED_ON, p.OPERATION_ENABLED]
@@ -88,13 +93,13 @@ def test_target_outside_position_limits_faults_with_emcy(master, robot):
     net, nodes = master
     n = nodes[1]
     n.sdo[p.SOFTWARE_POSITION_LIMIT][2].raw = 20000
-    _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
+    _enable(net, robot, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
     n.rpdo_pointers[p.TARGET_POSITION].raw = 30000
     n.rpdo[1].transmit()
-    _sync(net, 2)
+    _sync(net, robot, 2)
     assert robot.drive("front_left").state == p.FAULT
     assert wait_for(lambda: any(e.code == p.EMCY_REFERENCE_LIMIT for e in n.emcy.log), 0.5)
-    _sync(net)
+    _sync(net, robot)
     assert n.state == p.FAULT
 
 
@@ -103,21 +108,21 @@ def test_position_jump_faults(master, robot):
     n = nodes[1]
     vmax = _flipper_vmax_counts()
     n.sdo[p.MAX_PROFILE_VELOCITY].raw = vmax
-    _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
+    _enable(net, robot, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
     here = n.tpdo_values[p.POSITION_ACTUAL]
     n.rpdo_pointers[p.TARGET_POSITION].raw = here + 5 * vmax // 100  # 5x the speed limit in one cycle
     n.rpdo[1].transmit()
-    _sync(net, 2)
+    _sync(net, robot, 2)
     assert robot.drive("front_left").state == p.FAULT
     assert robot.drive("front_left").faults[-1][0] == p.EMCY_REFERENCE_LIMIT
 
 
-def _csp_steps_at_09x(net, n) -> tuple[int, int]:
+def _csp_steps_at_09x(net, robot, n) -> tuple[int, int]:
     """Node ``n`` enabled in CSP with the flipper's speed limit; returns (counts per
     10 ms cycle at 0.9x that limit, its actual position)."""
     vmax = _flipper_vmax_counts()
     n.sdo[p.MAX_PROFILE_VELOCITY].raw = vmax
-    _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
+    _enable(net, robot, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
     return 9 * vmax // 1000, n.tpdo_values[p.POSITION_ACTUAL]
 
 
@@ -132,23 +137,23 @@ def test_a_lost_setpoint_is_not_a_jump_but_the_same_step_in_one_cycle_is(master,
     # the last target, so no fault. The same step in one cycle is 1.8x: a fault.
     net, nodes = master
     n = nodes[1]
-    step, target = _csp_steps_at_09x(net, n)
+    step, target = _csp_steps_at_09x(net, robot, n)
 
     def send(t: int) -> None:
         _send_target(n, t)
-        _sync(net)
+        _sync(net, robot)
 
     for _ in range(3):
         target += step
         send(target)
-    _sync(net)  # this cycle's RPDO was lost
+    _sync(net, robot)  # this cycle's RPDO was lost
     target += 2 * step
     send(target)
     d = robot.drive("front_left")
     assert d.state == p.OPERATION_ENABLED, d.faults
     target += 2 * step
     send(target)
-    _sync(net)
+    _sync(net, robot)
     assert d.state == p.FAULT and d.faults[-1][0] == p.EMCY_REFERENCE_LIMIT
 
 
@@ -158,13 +163,13 @@ def test_a_lost_sync_is_not_a_jump_whatever_the_drives_clock_says(master, robot)
     # cycles, but two RPDO frames since the last SYNC mean two controller cycles.
     net, nodes = master
     n = nodes[1]
-    step, target = _csp_steps_at_09x(net, n)
+    step, target = _csp_steps_at_09x(net, robot, n)
     _send_target(n, target)
-    _sync(net)
+    _sync(net, robot)
     for _ in range(2):  # the SYNC between these two was lost
         target += step
         _send_target(n, target)
-    _sync(net)
+    _sync(net, robot)
     d = robot.drive("front_left")
     assert d.state == p.OPERATION_ENABLED, d.faults
 
@@ -173,11 +178,11 @@ def test_track_overspeed_faults_and_fault_reset_needs_rising_edge(master, robot)
     net, nodes = master
     n = nodes[5]
     n.sdo[p.MAX_MOTOR_SPEED].raw = 8000
-    _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_VELOCITY)
+    _enable(net, robot, n, p.Mode.CYCLIC_SYNCHRONOUS_VELOCITY)
     assert robot.drive("left").state == p.OPERATION_ENABLED
     n.rpdo_pointers[p.TARGET_VELOCITY].raw = 9000
     n.rpdo[1].transmit()
-    _sync(net, 2)
+    _sync(net, robot, 2)
     d = robot.drive("left")
     assert d.state == p.FAULT and d.faults[-1][0] == p.EMCY_REFERENCE_LIMIT
     n.rpdo_pointers[p.TARGET_VELOCITY].raw = 0
@@ -185,7 +190,7 @@ def test_track_overspeed_faults_and_fault_reset_needs_rising_edge(master, robot)
     def cw(value: int) -> None:
         n.rpdo_pointers[p.CONTROLWORD].raw = value
         n.rpdo[1].transmit()
-        _sync(net, 2)
+        _sync(net, robot, 2)
 
     cw(0x80)  # 0x0F -> 0x80: rising edge of bit 7
     assert d.state == p.SWITCH_ON_DISABLED
@@ -209,7 +214,7 @@ def test_enable_in_unsupported_mode_faults(master, robot):
     for cw in (0x06, 0x07, 0x0F):
         n.rpdo_pointers[p.CONTROLWORD].raw = cw
         n.rpdo[1].transmit()
-        _sync(net, 2)
+        _sync(net, robot, 2)
     d = robot.drive("front_left")
     assert d.state == p.FAULT and d.faults[-1][0] == p.EMCY_PARAMETER  # mode 0 never set
 
@@ -217,9 +222,9 @@ def test_enable_in_unsupported_mode_faults(master, robot):
 def test_rpdo_of_wrong_length_is_refused_with_emcy(master, robot):
     net, nodes = master
     n = nodes[1]
-    _enable(net, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
+    _enable(net, robot, n, p.Mode.CYCLIC_SYNCHRONOUS_POSITION)
     net.send_message(0x201, b"\x0f\x00\x00")
-    _sync(net)
+    _sync(net, robot)
     assert robot.drive("front_left").rx_length_errors == 1
     assert robot.drive("front_left").state == p.OPERATION_ENABLED
     assert wait_for(lambda: any(e.code == 0x8210 for e in n.emcy.log), 0.5)
@@ -235,7 +240,7 @@ def test_tpdo_on_every_nth_sync(master, robot, sniffer):
     time.sleep(0.01)
     while sniffer.recv(0) is not None:
         pass
-    _sync(net, 20)
+    _sync(net, robot, 20)
     time.sleep(0.02)
     seen = []
     while (m := sniffer.recv(0)) is not None:
