@@ -132,3 +132,55 @@ def export_mirror_averaged(policy_dir: str | Path, out_dir: str | Path) -> Path:
     shutil.copyfile(wpath, out / WEIGHTS_NAME)
     (out / META_NAME).write_text(json.dumps(meta, indent=1))
     return out
+
+
+# Metadata that belongs to one network; an ensemble keeps it per member.
+_MEMBER_KEYS = ("network", "observation_normalization", "mirror_average", "mirror_average_of", "training")
+# Metadata the members must share: what the network reads, what it drives, how it is applied.
+_SHARED_KEYS = ("format", "format_version", "robot_name", "robot_description_hash", "algo", "control_hz", "observation", "action", "residual_scale")
+
+
+def export_ensemble(policy_dirs: list[str | Path], out_dir: str | Path) -> Path:
+    """Write one exported policy whose network output is the mean of the given exported
+    policies' outputs (each as exported, mirror-averaged or not; policies.runtime).  The members
+    are validated by the loader and must agree on observation, action, control rate, robot and
+    residual scale; their weights are copied, so the ensemble stands on its own."""
+    from safetensors.numpy import load_file, save_file
+
+    from .runtime import _resolve, load_policy
+
+    if len(policy_dirs) < 2:
+        raise ValueError("an ensemble needs at least two exported policies")
+    tensors: dict[str, np.ndarray] = {}
+    members, first = [], None
+    for i, src in enumerate(policy_dirs):
+        load_policy(src)
+        wpath, mpath = _resolve(src)
+        meta = json.loads(mpath.read_text())
+        if "ensemble" in meta:
+            raise ValueError(f"{src} is an ensemble already; list its members instead")
+        if first is None:
+            first = meta
+        for key in _SHARED_KEYS:
+            if meta.get(key) != first.get(key):
+                raise ValueError(f"{src} differs from {policy_dirs[0]} in {key!r}; the members of an ensemble must agree on it")
+        weights = load_file(str(wpath))
+        prefix = f"member{i}."
+        network = []
+        for layer in meta["network"]:
+            layer = dict(layer)
+            for key in ("weight", "bias"):
+                if key in layer:
+                    tensors[prefix + layer[key]] = weights[layer[key]]
+                    layer[key] = prefix + layer[key]
+            network.append(layer)
+        member = {k: meta[k] for k in _MEMBER_KEYS if k in meta}
+        member.update(network=network, source=str(src))
+        members.append(member)
+    meta = {k: v for k, v in first.items() if k not in _MEMBER_KEYS}
+    meta["ensemble"] = members
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    save_file(tensors, str(out / WEIGHTS_NAME))
+    (out / META_NAME).write_text(json.dumps(meta, indent=1))
+    return out

@@ -88,14 +88,19 @@ def _resolve(path: str | Path) -> tuple[Path, Path]:
     raise PolicyLoadError(f"{p}: expected an exported policy folder or a .safetensors/.json pair")
 
 
-class ExportedPolicy:
-    """An MLP policy from exported weights; call it with an observation vector."""
+class _Network:
+    """One exported MLP with its observation normalisation: ``forward`` is the raw output,
+    ``output`` the clipped one, mirror-averaged if its metadata says so."""
 
-    def __init__(self, weights: dict[str, np.ndarray], meta: dict) -> None:
-        self.meta = meta
+    def __init__(self, weights: dict[str, np.ndarray], meta: dict, obs_size: int, action_low: np.ndarray, action_high: np.ndarray) -> None:
+        if not isinstance(meta.get("network"), list):
+            raise PolicyLoadError("the metadata has no 'network' layer list")
         self.layers = []
         for layer in meta["network"]:
             if layer["type"] == "linear":
+                missing = [k for k in (layer["weight"], layer["bias"]) if k not in weights]
+                if missing:
+                    raise PolicyLoadError(f"the weights file has no tensor {missing[0]!r}, which the metadata names")
                 w = weights[layer["weight"]].astype(np.float64)
                 b = weights[layer["bias"]].astype(np.float64)
                 self.layers.append(("linear", w, b))
@@ -111,22 +116,59 @@ class ExportedPolicy:
         else:
             self.obs_mean = self.obs_std = None
             self.obs_clip = np.inf
+        self.obs_size, self.action_low, self.action_high = obs_size, action_low, action_high
+        # Mirror averaging: the output is averaged with the mirrored output on the mirrored
+        # observation, so the network acts left-right symmetrically, as the robot is built.
+        self.mirror_average = bool(meta.get("mirror_average", False))
+
+    def output(self, obs: np.ndarray, builder: ObservationBuilder, mapping: ActionMapping) -> np.ndarray:
+        """(f(o) + mirror(f(mirror(o)))) / 2 if mirror-averaged, else f(o); clipped to the action bounds."""
+        out = np.clip(self.forward(obs, self.layers), self.action_low, self.action_high)  # (refuses a wrong size)
+        if self.mirror_average:
+            mirrored_obs = builder.mirror(np.asarray(obs, dtype=np.float64).reshape(-1))
+            mirrored = np.clip(self.forward(mirrored_obs, self.layers), self.action_low, self.action_high)
+            out = 0.5 * (out + mapping.mirror(mirrored))
+        return out
+
+    def forward(self, obs: np.ndarray, layers: list) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float64).reshape(-1)
+        if x.shape[0] != self.obs_size:
+            raise ValueError(f"observation has {x.shape[0]} values, this policy expects {self.obs_size}")
+        if self.obs_mean is not None:
+            x = np.clip((x - self.obs_mean) / self.obs_std, -self.obs_clip, self.obs_clip)
+        for kind, w, b in layers:
+            x = x @ w.T + b if kind == "linear" else _ACTIVATIONS[kind](x)
+        return x
+
+
+class ExportedPolicy:
+    """An MLP policy from exported weights, or an ensemble of them (metadata ``ensemble``: the
+    members' outputs are averaged); call it with an observation vector."""
+
+    def __init__(self, weights: dict[str, np.ndarray], meta: dict) -> None:
+        self.meta = meta
         self.action_low = np.asarray(meta["action"]["low"], dtype=np.float64)
         self.action_high = np.asarray(meta["action"]["high"], dtype=np.float64)
         self.blind = bool(meta["observation"]["blind"])
         self.control_hz = float(meta["control_hz"])
         self.obs_size = int(meta["observation"]["size"])
+        members = meta.get("ensemble")
+        if members is not None and (not isinstance(members, list) or not members):
+            raise PolicyLoadError("the metadata's 'ensemble' must be a non-empty list of networks")
+        self.networks = [_Network(weights, m, self.obs_size, self.action_low, self.action_high) for m in (members or [meta])]
         # A residual policy corrects the baseline controller (policies.residual).
         self.residual_scale = float(meta.get("residual_scale", 0.0))
-        # Mirror averaging: the network's output is averaged with its mirrored output on the
-        # mirrored observation, so the policy acts left-right symmetrically, as the robot is built.
-        self.mirror_average = bool(meta.get("mirror_average", False))
         self._builder, self._mapping = self.observation_builder(), self.action_mapping()
         self._baseline = None
         if self.residual_scale > 0:
             from .baseline import BaselineController
 
             self._baseline = BaselineController(self._builder, self._mapping, self.control_hz)
+
+    @property
+    def mirror_average(self) -> bool:
+        """Every network is mirror-averaged, so the policy is left-right symmetric."""
+        return all(n.mirror_average for n in self.networks)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         out = self.network(obs)
@@ -137,30 +179,20 @@ class ExportedPolicy:
 
     def network(self, obs: np.ndarray) -> np.ndarray:
         """The exported network alone (for a residual policy: the correction), mirror-averaged
-        if the metadata says so: (f(o) + mirror(f(mirror(o)))) / 2."""
-        out = np.clip(self._forward(obs, self.layers), self.action_low, self.action_high)  # (refuses a wrong size)
-        if self.mirror_average:
-            mirrored_obs = self._builder.mirror(np.asarray(obs, dtype=np.float64).reshape(-1))
-            mirrored = np.clip(self._forward(mirrored_obs, self.layers), self.action_low, self.action_high)
-            out = 0.5 * (out + self._mapping.mirror(mirrored))
-        return out.astype(np.float32)
+        if the metadata says so; for an ensemble, the mean of its members' outputs."""
+        outs = [n.output(obs, self._builder, self._mapping) for n in self.networks]
+        return (outs[0] if len(outs) == 1 else np.mean(outs, axis=0)).astype(np.float32)
 
     def pre_squash(self, obs: np.ndarray) -> np.ndarray | None:
-        """The network's output before its final tanh, or None if it ends otherwise. Where |x| is
-        large the output sits in tanh's flat tails, where the actor's gradient hardly moves it."""
-        if not self.layers or self.layers[-1][0] != "tanh":
+        """The network's output before its final tanh, or None if it ends otherwise or is an
+        ensemble. Where |x| is large the output sits in tanh's flat tails, where the actor's
+        gradient hardly moves it."""
+        if len(self.networks) != 1:
             return None
-        return self._forward(obs, self.layers[:-1])
-
-    def _forward(self, obs: np.ndarray, layers: list) -> np.ndarray:
-        x = np.asarray(obs, dtype=np.float64).reshape(-1)
-        if x.shape[0] != self.obs_size:
-            raise ValueError(f"observation has {x.shape[0]} values, this policy expects {self.obs_size}")
-        if self.obs_mean is not None:
-            x = np.clip((x - self.obs_mean) / self.obs_std, -self.obs_clip, self.obs_clip)
-        for kind, w, b in layers:
-            x = x @ w.T + b if kind == "linear" else _ACTIVATIONS[kind](x)
-        return x
+        net = self.networks[0]
+        if not net.layers or net.layers[-1][0] != "tanh":
+            return None
+        return net.forward(obs, net.layers[:-1])
 
     @property
     def heightmap_spec(self) -> HeightmapSpec | None:

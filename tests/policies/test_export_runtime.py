@@ -249,3 +249,81 @@ def test_evaluation_reports_how_far_a_residual_network_pulls(trained, tmp_path):
         assert "where tanh's gradient is below" in table
     finally:
         env.close()
+
+
+def test_ensemble_averages_its_members_networks_as_stable_baselines3_computes_them(trained, tmp_path):
+    """An ensemble's action is baseline + scale * mean of its members' networks, each as exported
+    (here one plain, one mirror-averaged), matching the SB3 actors to 1e-5; its weights are its
+    own copy, so it loads after the members are gone."""
+    import shutil
+
+    from stable_baselines3 import TD3
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from flipperctl.policies.baseline import BaselineController
+    from flipperctl.policies.residual import combine
+    from flipperctl.sim.env import FlipperEnv
+    from flipperctl.tools.cli import main
+
+    model_a, venv_a, root = trained["td3"]
+    (root / "res_run.json").write_text(json.dumps({"algo": "td3", "config": {"residual_scale": 0.5}}))
+    venv_b = VecNormalize(DummyVecEnv([lambda: FlipperEnv(terrain="flat")]), norm_obs=True, norm_reward=False)
+    model_b = TD3("MlpPolicy", venv_b, seed=1, device="cpu", learning_starts=50, batch_size=32, policy_kwargs={"net_arch": [32, 32]})
+    model_b.learn(200)
+    model_b.save(str(tmp_path / "b.zip"))
+    venv_b.save(str(tmp_path / "b_vn.pkl"))
+    venv_b.close()
+    export_model(root / "td3.zip", tmp_path / "a", root / "td3_vn.pkl", root / "res_run.json")
+    export_model(tmp_path / "b.zip", tmp_path / "b", tmp_path / "b_vn.pkl", root / "res_run.json", mirror_average=True)
+    assert main(["export", "--ensemble", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "ens")]) == 0
+    shutil.rmtree(tmp_path / "a")
+    shutil.rmtree(tmp_path / "b")
+    ens = load_policy(tmp_path / "ens")
+    assert len(ens.networks) == 2 and ens.residual_scale == 0.5 and not ens.mirror_average
+    assert ens.pre_squash(np.zeros(ens.obs_size, dtype=np.float32)) is None  # one network's diagnostic only
+    b, mapping = ens.observation_builder(), ens.action_mapping()
+    base = BaselineController(b, mapping)
+    rng = np.random.default_rng(3)
+    rms = venv_a.obs_rms
+    spread = 0.0
+    for _ in range(50):
+        obs = (rms.mean + np.sqrt(rms.var) * rng.normal(0.0, 1.0, rms.mean.shape)).astype(np.float32)
+        net_a, _ = model_a.predict(venv_a.normalize_obs(obs), deterministic=True)
+        net_b, _ = model_b.predict(venv_b.normalize_obs(obs), deterministic=True)
+        net_bm, _ = model_b.predict(venv_b.normalize_obs(b.mirror(obs)), deterministic=True)
+        net_b = 0.5 * (net_b + mapping.mirror(net_bm))
+        np.testing.assert_allclose(ens(obs), combine(base(obs), 0.5 * (net_a + net_b), 0.5), atol=1e-5)
+        spread = max(spread, float(np.abs(net_a - net_b).max()))
+    assert spread > 1e-2  # the members differ, so the mean is not either one of them
+
+
+def test_ensemble_export_refuses_members_that_do_not_agree(trained, tmp_path):
+    from flipperctl.policies.export import export_ensemble
+    from flipperctl.tools.cli import main
+
+    model, venv, root = trained["td3"]
+    (root / "res_run.json").write_text(json.dumps({"algo": "td3", "config": {"residual_scale": 0.5}}))
+    (root / "res4_run.json").write_text(json.dumps({"algo": "td3", "config": {"residual_scale": 0.4}}))
+    td3 = export_model(root / "td3.zip", tmp_path / "td3", root / "td3_vn.pkl", root / "res_run.json")
+    td3_04 = export_model(root / "td3.zip", tmp_path / "td3_04", root / "td3_vn.pkl", root / "res4_run.json")
+    a2c = export_model(root / "a2c.zip", tmp_path / "a2c", root / "a2c_vn.pkl", root / "a2c_run.json")
+    with pytest.raises(ValueError, match="residual_scale"):
+        export_ensemble([td3, td3_04], tmp_path / "e1")
+    with pytest.raises(ValueError, match="algo"):
+        export_ensemble([td3, a2c], tmp_path / "e2")
+    with pytest.raises(ValueError, match="at least two"):
+        export_ensemble([td3], tmp_path / "e3")
+    ens = export_ensemble([td3, td3], tmp_path / "ens")
+    with pytest.raises(ValueError, match="ensemble already"):
+        export_ensemble([ens, td3], tmp_path / "e4")
+    # A tampered ensemble that names a tensor its weights file lacks is refused with the name.
+    meta = json.loads((ens / "policy.json").read_text())
+    meta["ensemble"][1]["network"][0]["weight"] = "member9.actor.0.weight"
+    (ens / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyLoadError, match="member9.actor.0.weight"):
+        load_policy(ens)
+    # The CLI reports a refusal as an error (exit 2) and writes nothing.
+    assert main(["export", "--ensemble", str(td3), str(a2c), "--out", str(tmp_path / "cli")]) == 2
+    assert not (tmp_path / "cli").exists()
+    with pytest.raises(SystemExit):
+        main(["export", "--ensemble", str(td3), str(td3), "--mirror-average", "--out", str(tmp_path / "cli2")])
