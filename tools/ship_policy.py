@@ -144,13 +144,18 @@ def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | Non
         "evaluations during training), eval_SUITE.json (per-episode records and summary).",
         "",
     ]
-    if evals:
-        lines += ["| suite | episodes | success | mixed-course success | tip-overs |", "|---|---|---|---|---|"]
-        for suite, s in evals.items():
-            m = s["by_entry"].get("mixed", s)
-            lines.append(f"| {suite} | {s['episodes']} | {100 * s['success_rate']:.0f}% | {100 * m['success_rate']:.0f}% | {s['tip_overs']} |")
-        lines.append("")
-    return "\n".join(lines)
+    return "\n".join(lines + eval_table(evals))
+
+
+def eval_table(evals: dict) -> list[str]:
+    """README lines: one row per evaluation suite's summary (none without results)."""
+    if not evals:
+        return []
+    lines = ["| suite | episodes | success | mixed-course success | tip-overs |", "|---|---|---|---|---|"]
+    for suite, s in evals.items():
+        m = s["by_entry"].get("mixed", s)
+        lines.append(f"| {suite} | {s['episodes']} | {100 * s['success_rate']:.0f}% | {100 * m['success_rate']:.0f}% | {s['tip_overs']} |")
+    return lines + [""]
 
 
 if __name__ == "__main__":

@@ -327,3 +327,40 @@ def test_ensemble_export_refuses_members_that_do_not_agree(trained, tmp_path):
     assert not (tmp_path / "cli").exists()
     with pytest.raises(SystemExit):
         main(["export", "--ensemble", str(td3), str(td3), "--mirror-average", "--out", str(tmp_path / "cli2")])
+
+
+def test_ship_ensemble_writes_a_loadable_ensemble_with_each_members_reproduce_command(trained, tmp_path, monkeypatch):
+    import flipperctl.tools.ship_ensemble as ship
+
+    model, venv, root = trained["td3"]
+    monkeypatch.setattr(ship, "SHIPPED_DIR", tmp_path / "shipped")
+    members = []
+    for seed in (4, 7):
+        run = tmp_path / f"run_s{seed}"
+        run.mkdir()
+        cmd = ["flipper", "train", "--algo", "td3", "--config", "td3_residual_zero", "--seed", str(seed), "--out", str(run)]
+        (run / "run.json").write_text(json.dumps({"command": cmd, "algo": "td3", "env": "Flipper-Mixed-v0", "reward": "dense", "seed": seed,
+                                                  "timesteps": 300, "wall_seconds": 60, "run_dir": str(run), "baseline_held_out_success": 0.5,
+                                                  "config": {"residual_scale": 0.4}}))
+        (run / "evaluations.json").write_text(json.dumps([{"timesteps": t, "success_rate": 0.1 * seed, "mean_return": 1.0} for t in (100, 200)]))
+        export_model(root / "td3.zip", run / "export_200_mirror", root / "td3_vn.pkl", run / "run.json", mirror_average=True)
+        members.append(f"{run}/export_200_mirror@200")
+    assert ship.main(["--name", "ens", "--member", members[0], "--member", members[1]]) == 0
+    out = tmp_path / "shipped" / "ens"
+    policy = load_policy(out)
+    assert len(policy.networks) == 2 and policy.mirror_average and policy.residual_scale == 0.4
+    assert (out / "learning_curve.png").stat().st_size > 1000
+    assert (out / "config.toml").read_text() == (ship.CONFIG_DIR / "td3_residual_zero.toml").read_text()
+    text = (out / "README.md").read_text()
+    for seed in (4, 7):
+        training = json.loads((out / "members" / f"seed{seed}" / "training.json").read_text())
+        assert training["shipped_checkpoint"] == 200 and training["seed"] == seed
+        assert " ".join(training["command"]) in text
+        assert f"--checkpoint 200 --mirror-average --out {tmp_path}/run_s{seed}/export_200_mirror" in text
+    assert f"ship_ensemble --name ens --member {members[0]} --member {members[1]}" in text
+    with pytest.raises(SystemExit, match="seeds repeat"):
+        ship.main(["--name", "ens2", "--member", members[0], "--member", members[0]])
+    with pytest.raises(SystemExit, match="FOLDER@STEPS"):
+        ship.main(["--name", "ens2", "--member", members[0].split("@")[0], "--member", members[1]])
+    with pytest.raises(SystemExit, match="lives in"):
+        ship.main(["--name", "ens", "--member", f"{out}@200", "--member", members[1]])
