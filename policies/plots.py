@@ -39,18 +39,16 @@ def plot_learning_curve(evaluations: Path | list, out: Path, title: str = "", ba
 
 
 def plot_learning_curves(curves: dict[str, list], out: Path, title: str = "", baseline_success: float | None = None,
-                         marks: dict[str, int] | None = None) -> Path:
+                         marks: dict[str, list[int]] | None = None) -> Path:
     """Several runs' held-out success and return over training on one figure (an ensemble's
-    members); ``marks`` (label -> timesteps) circles the checkpoint each run contributes."""
+    members); ``marks`` (label -> timesteps) circles the checkpoints each run contributes."""
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
     for i, (label, recs) in enumerate(curves.items()):
         t = [r["timesteps"] for r in recs]
         ax[0].plot(t, [100 * r["success_rate"] for r in recs], "o-", color=f"C{i}", ms=3, label=label)
         ax[1].plot(t, [r["mean_return"] for r in recs], "o-", color=f"C{i}", ms=3)
-        step = (marks or {}).get(label)
-        picked = [r for r in recs if r["timesteps"] == step]
-        if picked:
-            ax[0].plot([step], [100 * picked[0]["success_rate"]], "o", ms=10, mfc="none", color=f"C{i}")
+        picked = [r for r in recs if r["timesteps"] in (marks or {}).get(label, [])]
+        ax[0].plot([r["timesteps"] for r in picked], [100 * r["success_rate"] for r in picked], "o", ms=10, mfc="none", color=f"C{i}")
     if baseline_success is not None:
         ax[0].axhline(100 * baseline_success, color="0.4", ls="--", label=f"baseline controller ({100 * baseline_success:.0f}%)")
     ax[0].legend(loc="lower right", fontsize=7)

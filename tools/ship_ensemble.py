@@ -7,7 +7,7 @@ judges it (a script).
 A member is an exported policy folder and the checkpoint (training steps) it was exported at.
 Writes policy.safetensors + policy.json (`flipper export --ensemble` of the members: their
 networks' outputs are averaged, policies.runtime), config.toml (the members' one training
-config), members/seedS/training.json and evaluations.json (each member's run: command, seed,
+config), members/seedS_STEPS/training.json and evaluations.json (each member's run: command, seed,
 versions, machine; held-out evaluations during training), learning_curve.png (all members'
 held-out curves, each exported checkpoint circled) and README.md with the commands that
 reproduce it.
@@ -66,9 +66,9 @@ def main(argv: list[str] | None = None) -> int:
     if any(out.resolve() == folder.resolve() or out.resolve() in folder.resolve().parents for folder, _ in members):
         raise SystemExit(f"error: a member lives in {out}, which this writes; move it first")
     records = [member_record(folder, steps) for folder, steps in members]
-    seeds = [t["seed"] for t, _ in records]
-    if len(set(seeds)) != len(seeds):
-        raise SystemExit(f"error: the members' seeds repeat ({seeds}); an ensemble of one run's checkpoints is not supported here")
+    keys = [(t["seed"], t["shipped_checkpoint"]) for t, _ in records]
+    if len(set(keys)) != len(keys):
+        raise SystemExit(f"error: a member repeats (seed, checkpoint): {keys}")
     configs = {next((c[i + 1] for i, a in enumerate(c) if a == "--config"), t["algo"]) for t, _ in records for c in [t["command"]]}
     if len(configs) != 1:
         raise SystemExit(f"error: the members come from different configs ({sorted(configs)}); ship one config's seeds")
@@ -78,15 +78,17 @@ def main(argv: list[str] | None = None) -> int:
     if baseline is None:
         baseline = baseline_on_held_out(records[0][0])
     for training, evaluations in records:
-        d = out / "members" / f"seed{training['seed']}"
+        d = out / "members" / f"seed{training['seed']}_{training['shipped_checkpoint']}"
         d.mkdir(parents=True, exist_ok=True)
         (d / "training.json").write_text(json.dumps(training, indent=1, default=str))
         (d / "evaluations.json").write_text(json.dumps(evaluations, indent=1))
     src = Path(config) if Path(config).exists() else CONFIG_DIR / f"{config}.toml"
     shutil.copy(src, out / "config.toml")
     first = records[0][0]
-    plot_learning_curves({f"seed {t['seed']}": e for t, e in records}, out / "learning_curve.png", baseline_success=baseline,
-                         marks={f"seed {t['seed']}": t["shipped_checkpoint"] for t, _ in records},
+    marks: dict[str, list[int]] = {}
+    for t, _ in records:
+        marks.setdefault(f"seed {t['seed']}", []).append(t["shipped_checkpoint"])
+    plot_learning_curves({f"seed {t['seed']}": e for t, e in records}, out / "learning_curve.png", baseline_success=baseline, marks=marks,
                          title=f"{first['algo'].upper()} {first['env']} ({first['reward']}): the {len(records)} members, each exported checkpoint circled")
     evals = {}
     if args.evals:
@@ -117,16 +119,19 @@ def readme(name: str, members: list[dict], specs: list[str], baseline: float, ev
         "",
         f"The baseline controller reaches {100 * baseline:.0f}% on the members' held-out seeds (the dashed line in learning_curve.png).",
         "",
-        "Reproduce (same machine and versions; each member's members/seedS/training.json has them). Each run stops at the "
+        "Reproduce (same machine and versions; each member's members/seedS_STEPS/training.json has them). Each run stops at the "
         "config's wall-time limit (max_minutes), so how far it gets depends on the machine's load; the exported checkpoints "
         "are at fixed step counts, which a seeded run reaches with the same weights:",
         "",
         "```bash",
     ]
+    trained = set()
     for m in members:
         run = m.get("run_dir")
-        lines += [" ".join(m["command"]),
-                  f"flipper export --run {run} --checkpoint {m['shipped_checkpoint']}" + (" --mirror-average" if m["mirror_average"] else "")
+        if m["seed"] not in trained:  # a run that gives several checkpoints is trained once
+            trained.add(m["seed"])
+            lines.append(" ".join(m["command"]))
+        lines += [f"flipper export --run {run} --checkpoint {m['shipped_checkpoint']}" + (" --mirror-average" if m["mirror_average"] else "")
                   + f" --out {run}/export_{m['shipped_checkpoint']}" + ("_mirror" if m["mirror_average"] else "")]
     lines += [
         f"python -m flipperctl.tools.ship_ensemble --name {name} " + " ".join(f"--member {s}" for s in specs),
@@ -134,7 +139,7 @@ def readme(name: str, members: list[dict], specs: list[str], baseline: float, ev
         "",
         *([note, ""] if note else []),
         "Files: policy.safetensors + policy.json (the export the robot loads: all members' weights), config.toml "
-        "(hyperparameters), members/seedS/ (each member's training.json and evaluations.json), learning_curve.png "
+        "(hyperparameters), members/seedS_STEPS/ (each member's training.json and evaluations.json), learning_curve.png "
         "(held-out evaluations during training), eval_SUITE.json (the ensemble's per-episode records and summary).",
         "",
     ]

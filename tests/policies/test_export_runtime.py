@@ -353,13 +353,20 @@ def test_ship_ensemble_writes_a_loadable_ensemble_with_each_members_reproduce_co
     assert (out / "config.toml").read_text() == (ship.CONFIG_DIR / "td3_residual_zero.toml").read_text()
     text = (out / "README.md").read_text()
     for seed in (4, 7):
-        training = json.loads((out / "members" / f"seed{seed}" / "training.json").read_text())
+        training = json.loads((out / "members" / f"seed{seed}_200" / "training.json").read_text())
         assert training["shipped_checkpoint"] == 200 and training["seed"] == seed
         assert " ".join(training["command"]) in text
         assert f"--checkpoint 200 --mirror-average --out {tmp_path}/run_s{seed}/export_200_mirror" in text
     assert f"ship_ensemble --name ens --member {members[0]} --member {members[1]}" in text
-    with pytest.raises(SystemExit, match="seeds repeat"):
+    with pytest.raises(SystemExit, match="a member repeats"):
         ship.main(["--name", "ens2", "--member", members[0], "--member", members[0]])
+    # Checkpoints of one run (a snapshot ensemble): the run is trained once, exported twice.
+    run4 = tmp_path / "run_s4"
+    export_model(root / "td3.zip", run4 / "export_100_mirror", root / "td3_vn.pkl", run4 / "run.json", mirror_average=True)
+    assert ship.main(["--name", "snap", "--member", f"{run4}/export_100_mirror@100", "--member", members[0]]) == 0
+    snap = (tmp_path / "shipped" / "snap" / "README.md").read_text()
+    assert snap.count("flipper train") == 1 and snap.count("flipper export") == 2
+    assert sorted(d.name for d in (tmp_path / "shipped" / "snap" / "members").iterdir()) == ["seed4_100", "seed4_200"]
     with pytest.raises(SystemExit, match="FOLDER@STEPS"):
         ship.main(["--name", "ens2", "--member", members[0].split("@")[0], "--member", members[1]])
     with pytest.raises(SystemExit, match="lives in"):
