@@ -108,7 +108,7 @@ def run_episode(env, policy: Policy, seed: int, options: dict | None = None, max
 
 # -- policies by name -----------------------------------------------------------
 def resolve_policy(spec: str, env) -> Policy:
-    """'baseline', 'shipped-td3', 'shipped-a2c' or a path to an exported policy."""
+    """'baseline', 'shipped-td3', 'shipped-a2c', 'shipped-td3-ensemble' or a path to an exported policy."""
     u = env.unwrapped
     if spec == "baseline":
         from .baseline import BaselineController

@@ -37,7 +37,7 @@ _ACTIVATIONS = {
 
 # Policies shipped with the package (policies/shipped/NAME/), by the names the CLI accepts.
 SHIPPED_DIR = Path(__file__).resolve().parent / "shipped"
-SHIPPED = {"shipped": "td3_mixed", "shipped-td3": "td3_mixed", "shipped-a2c": "a2c_mixed"}
+SHIPPED = {"shipped": "td3_mixed", "shipped-td3": "td3_mixed", "shipped-a2c": "a2c_mixed", "shipped-td3-ensemble": "td3_ensemble"}
 
 
 def policy_path(spec: str | Path) -> Path:

@@ -79,7 +79,7 @@ def _train(args) -> int:
 
 def _add_eval(sub) -> None:
     p = sub.add_parser("eval", help="evaluate a policy (or the baseline) on a suite of terrains", description="Runs the episodes a suite file describes and writes per-episode records and a summary.")
-    p.add_argument("--policy", required=True, help="an exported policy folder, 'baseline', or 'shipped-td3' / 'shipped-a2c'")
+    p.add_argument("--policy", required=True, help="an exported policy folder, 'baseline', or 'shipped-td3' / 'shipped-a2c' / 'shipped-td3-ensemble'")
     p.add_argument("--suite", default="nominal", help="suite TOML file or a shipped suite name: nominal, hard, shifted (default: nominal)")
     p.add_argument("--episodes", type=int, default=None, help="episodes per suite entry (default: the suite's)")
     p.add_argument("--seed", type=int, default=None, help="first seed (default: the suite's held-out seeds)")
@@ -103,7 +103,7 @@ def _add_export(sub) -> None:
     p.add_argument("--checkpoint", type=int, default=None, metavar="STEPS", help="with --run: export checkpoints/model_STEPS_steps.zip instead of the final model")
     p.add_argument("--model", default=None, help="a stable-baselines3 zip (instead of --run); a run.json beside it or one folder up is used")
     p.add_argument("--vecnormalize", default=None, help="the run's VecNormalize statistics (with --model)")
-    p.add_argument("--policy", default=None, help="an exported policy folder or 'shipped-td3' / 'shipped-a2c' (with --mirror-average: re-export it)")
+    p.add_argument("--policy", default=None, help="an exported policy folder or 'shipped-td3' / 'shipped-a2c' / 'shipped-td3-ensemble' (with --mirror-average: re-export it)")
     p.add_argument("--mirror-average", action="store_true", help="the exported policy averages its action with its mirrored action on the mirrored observation (left-right symmetric)")
     p.add_argument("--ensemble", nargs="+", default=None, metavar="POLICY", help="exported policy folders (or shipped names) whose network outputs the exported policy averages")
     p.add_argument("--out", required=True, help="output folder")
@@ -189,7 +189,7 @@ def _add_drive(sub) -> None:
     p = sub.add_parser("drive", help="drive one simulated episode with a policy or the baseline", description="One episode in the simulator; prints its record, optionally writes an mp4.")
     p.add_argument("--terrain", default="mixed", help="terrain family (default: mixed)")
     p.add_argument("--difficulty", type=float, default=0.5, help="difficulty in [0, 1] (default: 0.5)")
-    p.add_argument("--policy", default="baseline", help="'baseline', 'shipped-td3', 'shipped-a2c' or an exported policy folder")
+    p.add_argument("--policy", default="baseline", help="'baseline', 'shipped-td3', 'shipped-a2c', 'shipped-td3-ensemble' or an exported policy folder")
     p.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
     p.add_argument("--video", default=None, help="write an mp4 of the episode here")
     p.set_defaults(func=_drive)

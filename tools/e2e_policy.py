@@ -11,7 +11,7 @@ from ..robot import DEFAULT_ROBOT
 
 
 def controller_policy(spec: str):
-    """'baseline', 'shipped-td3' / 'shipped-a2c' / 'shipped', or an exported policy folder."""
+    """'baseline', 'shipped-td3' / 'shipped-a2c' / 'shipped-td3-ensemble' / 'shipped', or an exported policy folder."""
     if spec == "baseline":
         from ..policies.baseline import BaselineController
 

@@ -122,7 +122,7 @@ def _config(args: argparse.Namespace):
 
 
 def load_policy_arg(spec: str) -> Any:
-    """Built-in name, a shipped policy ('shipped', 'shipped-td3', 'shipped-a2c'), 'baseline',
+    """Built-in name, a shipped policy ('shipped', 'shipped-td3', 'shipped-a2c', 'shipped-td3-ensemble'), 'baseline',
     or an exported policy path (the inference runtime is imported only here)."""
     from ..hardware.policy import BUILTIN
 

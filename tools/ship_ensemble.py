@@ -95,12 +95,12 @@ def main(argv: list[str] | None = None) -> int:
         for suite, f in suite_results(Path(args.evals), args.eval_name or args.name).items():
             shutil.copy(f, out / f"eval_{suite}.json")
             evals[suite] = json.loads(f.read_text())["summary"]
-    (out / "README.md").write_text(readme(args.name, [t for t, _ in records], args.member, baseline, evals, args.note))
+    (out / "README.md").write_text(readme(args.name, [t for t, _ in records], baseline, evals, args.note))
     print(f"shipped an ensemble of {len(records)} as {out}")
     return 0
 
 
-def readme(name: str, members: list[dict], specs: list[str], baseline: float, evals: dict, note: str | None = None) -> str:
+def readme(name: str, members: list[dict], baseline: float, evals: dict, note: str | None = None) -> str:
     from .ship_policy import eval_table
 
     m0 = members[0]
@@ -125,16 +125,17 @@ def readme(name: str, members: list[dict], specs: list[str], baseline: float, ev
         "",
         "```bash",
     ]
-    trained = set()
+    trained, exports = set(), []
     for m in members:
         run = m.get("run_dir")
         if m["seed"] not in trained:  # a run that gives several checkpoints is trained once
             trained.add(m["seed"])
             lines.append(" ".join(m["command"]))
-        lines += [f"flipper export --run {run} --checkpoint {m['shipped_checkpoint']}" + (" --mirror-average" if m["mirror_average"] else "")
-                  + f" --out {run}/export_{m['shipped_checkpoint']}" + ("_mirror" if m["mirror_average"] else "")]
+        export = f"{run}/export_{m['shipped_checkpoint']}" + ("_mirror" if m["mirror_average"] else "")
+        lines.append(f"flipper export --run {run} --checkpoint {m['shipped_checkpoint']}" + (" --mirror-average" if m["mirror_average"] else "") + f" --out {export}")
+        exports.append(f"{export}@{m['shipped_checkpoint']}")
     lines += [
-        f"python -m flipperctl.tools.ship_ensemble --name {name} " + " ".join(f"--member {s}" for s in specs),
+        f"python -m flipperctl.tools.ship_ensemble --name {name} " + " ".join(f"--member {s}" for s in exports),
         "```",
         "",
         *([note, ""] if note else []),
