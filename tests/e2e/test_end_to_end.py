@@ -17,14 +17,15 @@ from flipperctl.tools.fault_matrix import ONSET, Scenario, log_check, run_scenar
 POLICY = "shipped"
 
 
-@pytest.mark.parametrize("terrain, difficulty, seed", [("stairs_up", 0.4, 0), ("mixed", 0.5, 3)])
-def test_over_can_matches_the_simulator_episode(terrain, difficulty, seed):
+@pytest.mark.parametrize("policy, terrain, difficulty, seed",
+                         [(POLICY, "stairs_up", 0.4, 0), (POLICY, "mixed", 0.5, 3), ("shipped-td3-ensemble", "step_up", 0.5, 2)])
+def test_over_can_matches_the_simulator_episode(policy, terrain, difficulty, seed):
     env = make_eval_env(terrain, (difficulty, difficulty))
     try:
-        sim = run_episode(env, resolve_policy(POLICY, env), seed)
+        sim = run_episode(env, resolve_policy(policy, env), seed)
     finally:
         env.close()
-    can_rec = run_over_can(POLICY, terrain, difficulty, seed)
+    can_rec = run_over_can(policy, terrain, difficulty, seed)
     assert can_rec["success"] == sim["success"]
     assert not can_rec["safety_stopped"]
     if sim["success"]:
