@@ -6,7 +6,9 @@ pickle.  An exported policy is two files side by side:
 - ``policy.safetensors``: the weights (a format that cannot carry code);
 - ``policy.json``: the metadata: network layout, observation layout and
   normalisation statistics, action scaling, control rate, the robot
-  description hash and the training config.
+  description hash and the training config.  An ensemble lists several
+  networks (``ensemble``, each with its layout, normalisation and training
+  config) and acts on the mean of their outputs.
 
 The loader refuses anything else (a stable-baselines3 zip, a pickle, a file
 whose metadata does not match this robot or this observation layout) with a
