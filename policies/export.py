@@ -53,6 +53,17 @@ def actor_network(model) -> tuple[list[dict], dict]:
     return layers, tensors
 
 
+def _write_export(out_dir: str | Path, tensors: dict[str, np.ndarray], meta: dict) -> Path:
+    """The two files of an exported policy: the weights and the metadata."""
+    from safetensors.numpy import save_file
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    save_file(tensors, str(out / WEIGHTS_NAME))
+    (out / META_NAME).write_text(json.dumps(meta, indent=1))
+    return out
+
+
 def export_model(
     model_path: str | Path,
     out_dir: str | Path,
@@ -62,7 +73,6 @@ def export_model(
 ) -> Path:
     """Write ``policy.safetensors`` and ``policy.json`` into ``out_dir`` (``mirror_average``:
     the runtime averages the network with its mirror image, policies.runtime)."""
-    from safetensors.numpy import save_file
     from stable_baselines3 import A2C, TD3
 
     model_path = Path(model_path)
@@ -106,11 +116,7 @@ def export_model(
     meta["residual_scale"] = float(run.get("config", {}).get("residual_scale", 0.0) or 0.0)
     if mirror_average:
         meta["mirror_average"] = True
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(out / WEIGHTS_NAME))
-    (out / META_NAME).write_text(json.dumps(meta, indent=1))
-    return out
+    return _write_export(out_dir, tensors, meta)
 
 
 def export_mirror_averaged(policy_dir: str | Path, out_dir: str | Path) -> Path:
@@ -145,7 +151,7 @@ def export_ensemble(policy_dirs: list[str | Path], out_dir: str | Path) -> Path:
     policies' outputs (each as exported, mirror-averaged or not; policies.runtime).  The members
     are validated by the loader and must agree on observation, action, control rate, robot and
     residual scale; their weights are copied, so the ensemble stands on its own."""
-    from safetensors.numpy import load_file, save_file
+    from safetensors.numpy import load_file
 
     from .runtime import _resolve, load_policy
 
@@ -154,9 +160,8 @@ def export_ensemble(policy_dirs: list[str | Path], out_dir: str | Path) -> Path:
     tensors: dict[str, np.ndarray] = {}
     members, first = [], None
     for i, src in enumerate(policy_dirs):
-        load_policy(src)
-        wpath, mpath = _resolve(src)
-        meta = json.loads(mpath.read_text())
+        meta = load_policy(src).meta
+        wpath, _ = _resolve(src)
         if "ensemble" in meta:
             raise ValueError(f"{src} is an ensemble already; list its members instead")
         if first is None:
@@ -179,8 +184,4 @@ def export_ensemble(policy_dirs: list[str | Path], out_dir: str | Path) -> Path:
         members.append(member)
     meta = {k: v for k, v in first.items() if k not in _MEMBER_KEYS}
     meta["ensemble"] = members
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(out / WEIGHTS_NAME))
-    (out / META_NAME).write_text(json.dumps(meta, indent=1))
-    return out
+    return _write_export(out_dir, tensors, meta)

@@ -22,11 +22,16 @@ def plot_learning_curve(evaluations: Path | list, out: Path, title: str = "", ba
     if baseline_success is not None:
         ax[0].axhline(100 * baseline_success, color="0.4", ls="--", label=f"baseline controller ({100 * baseline_success:.0f}%)")
         ax[0].legend(loc="lower right", fontsize=8)
+    ax[1].plot(t, [r["mean_return"] for r in recs], "o-", color="C1")
+    return _save_learning_axes(fig, ax, title, out)
+
+
+def _save_learning_axes(fig, ax, title: str, out: Path) -> Path:
+    """Labels, grid and title of a learning-curve figure (success, return), saved to ``out``."""
     ax[0].set_xlabel("timesteps")
     ax[0].set_ylabel("success on held-out seeds (%)")
     ax[0].set_ylim(-2, 102)
     ax[0].grid(alpha=0.3)
-    ax[1].plot(t, [r["mean_return"] for r in recs], "o-", color="C1")
     ax[1].set_xlabel("timesteps")
     ax[1].set_ylabel("mean episode return")
     ax[1].grid(alpha=0.3)
@@ -52,19 +57,7 @@ def plot_learning_curves(curves: dict[str, list], out: Path, title: str = "", ba
     if baseline_success is not None:
         ax[0].axhline(100 * baseline_success, color="0.4", ls="--", label=f"baseline controller ({100 * baseline_success:.0f}%)")
     ax[0].legend(loc="lower right", fontsize=7)
-    ax[0].set_xlabel("timesteps")
-    ax[0].set_ylabel("success on held-out seeds (%)")
-    ax[0].set_ylim(-2, 102)
-    ax[0].grid(alpha=0.3)
-    ax[1].set_xlabel("timesteps")
-    ax[1].set_ylabel("mean episode return")
-    ax[1].grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    out = Path(out)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save_learning_axes(fig, ax, title, out)
 
 
 def plot_success(result: dict, out: Path) -> Path:

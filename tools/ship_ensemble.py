@@ -24,8 +24,7 @@ from pathlib import Path
 from ..policies.export import export_ensemble
 from ..policies.plots import plot_learning_curves
 from ..policies.runtime import SHIPPED_DIR, policy_path
-from ..policies.training import CONFIG_DIR
-from .ship_policy import baseline_on_held_out, suite_results
+from .ship_policy import baseline_on_held_out, config_file, suite_results
 
 
 def parse_member(spec: str) -> tuple[Path, int]:
@@ -69,10 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     keys = [(t["seed"], t["shipped_checkpoint"]) for t, _ in records]
     if len(set(keys)) != len(keys):
         raise SystemExit(f"error: a member repeats (seed, checkpoint): {keys}")
-    configs = {next((c[i + 1] for i, a in enumerate(c) if a == "--config"), t["algo"]) for t, _ in records for c in [t["command"]]}
+    configs = {config_file(t) for t, _ in records}
     if len(configs) != 1:
-        raise SystemExit(f"error: the members come from different configs ({sorted(configs)}); ship one config's seeds")
-    config = configs.pop()
+        raise SystemExit(f"error: the members come from different configs ({sorted(map(str, configs))}); ship one config's seeds")
     export_ensemble([folder for folder, _ in members], out)
     baseline = next((t["baseline_held_out_success"] for t, _ in records if t.get("baseline_held_out_success") is not None), None)
     if baseline is None:
@@ -82,8 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         d.mkdir(parents=True, exist_ok=True)
         (d / "training.json").write_text(json.dumps(training, indent=1, default=str))
         (d / "evaluations.json").write_text(json.dumps(evaluations, indent=1))
-    src = Path(config) if Path(config).exists() else CONFIG_DIR / f"{config}.toml"
-    shutil.copy(src, out / "config.toml")
+    shutil.copy(configs.pop(), out / "config.toml")
     first = records[0][0]
     marks: dict[str, list[int]] = {}
     for t, _ in records:

@@ -63,6 +63,13 @@ def baseline_on_held_out(meta: dict) -> float:
         env.close()
 
 
+def config_file(meta: dict) -> Path:
+    """The training config a run was started with (its --config, else its algorithm's default)."""
+    cmd = meta.get("command") or []
+    config = cmd[cmd.index("--config") + 1] if "--config" in cmd else meta["algo"]
+    return Path(config) if Path(config).exists() else CONFIG_DIR / f"{config}.toml"
+
+
 def suite_results(folder: Path, name: str) -> dict[str, Path]:
     """report_policies' result files for policy ``name`` in ``folder``, by suite:
     NAME_SUITE.json for each shipped suite (so td3_4envs_hard.json is not td3's)."""
@@ -93,10 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     meta["baseline_held_out_success"] = baseline_on_held_out(meta)
     (out / "training.json").write_text(json.dumps(meta, indent=1, default=str))
     export_model(model, out, vn if vn and vn.exists() else None, out / "training.json", args.mirror_average)
-    cmd = meta.get("command") or []
-    config = cmd[cmd.index("--config") + 1] if "--config" in cmd else meta["algo"]
-    src = Path(config) if Path(config).exists() else CONFIG_DIR / f"{config}.toml"
-    shutil.copy(src, out / "config.toml")
+    shutil.copy(config_file(meta), out / "config.toml")
     shutil.copy(run / "evaluations.json", out / "evaluations.json")
     plot_learning_curve(run / "evaluations.json", out / "learning_curve.png", baseline_success=meta["baseline_held_out_success"],
                         title=f"{meta['algo'].upper()} {meta['env']} ({meta['reward']}, seed {meta['seed']}), shipped at {meta['shipped_checkpoint']}")

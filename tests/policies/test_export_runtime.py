@@ -331,6 +331,7 @@ def test_ensemble_export_refuses_members_that_do_not_agree(trained, tmp_path):
 
 def test_ship_ensemble_writes_a_loadable_ensemble_with_each_members_reproduce_command(trained, tmp_path, monkeypatch):
     import flipperctl.tools.ship_ensemble as ship
+    from flipperctl.policies.training import CONFIG_DIR
 
     model, venv, root = trained["td3"]
     monkeypatch.setattr(ship, "SHIPPED_DIR", tmp_path / "shipped")
@@ -350,7 +351,7 @@ def test_ship_ensemble_writes_a_loadable_ensemble_with_each_members_reproduce_co
     policy = load_policy(out)
     assert len(policy.networks) == 2 and policy.mirror_average and policy.residual_scale == 0.4
     assert (out / "learning_curve.png").stat().st_size > 1000
-    assert (out / "config.toml").read_text() == (ship.CONFIG_DIR / "td3_residual_zero.toml").read_text()
+    assert (out / "config.toml").read_text() == (CONFIG_DIR / "td3_residual_zero.toml").read_text()
     text = (out / "README.md").read_text()
     for seed in (4, 7):
         training = json.loads((out / "members" / f"seed{seed}_200" / "training.json").read_text())
