@@ -5,7 +5,10 @@
 
 The dense + randomisation-on runs serve both ablations.  Runs go two at a time
 (one core each).  Results: runs/ablations/CONFIG/results.json, a markdown table and two
-plots (written where --report points).
+plots (written where --report points).  Each arm is reported per seed and pooled over
+its seeds (Wilson interval, won / lost against the baseline controller on the same
+episodes), and each pair of arms episode by episode: 3 seeds x 40 episodes can rank
+arms that differ by more than the seed spread, not those within it.
 
     python -m flipperctl.tools.ablations --timesteps 20000 --episodes 20
 """
@@ -40,7 +43,7 @@ def _train(name: str, reward: str, seed: int, randomize: bool, timesteps: int, r
 
 def _evaluate(run: Path, suite: str, episodes: int, policy: str | None = None) -> dict:
     """Export ``run`` and evaluate it on ``suite``; with ``policy`` (e.g. 'baseline'), that
-    policy instead, its results kept in ``run``."""
+    policy instead, its results kept in ``run``. Returns the eval JSON (records and summary)."""
     if policy is None:
         policy = str(run / "export")
         subprocess.run([sys.executable, "-m", "flipperctl.tools.cli", "export", "--run", str(run), "--out", policy], check=True, capture_output=True)
@@ -49,7 +52,7 @@ def _evaluate(run: Path, suite: str, episodes: int, policy: str | None = None) -
         run.mkdir(parents=True, exist_ok=True)
         subprocess.run([sys.executable, "-m", "flipperctl.tools.cli", "eval", "--policy", policy, "--suite", suite,
                         "--episodes", str(episodes), "--json", str(out)], check=True, capture_output=True)
-    return json.loads(out.read_text())["summary"]
+    return json.loads(out.read_text())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -79,17 +82,19 @@ def main(argv: list[str] | None = None) -> int:
     with ThreadPoolExecutor(max_workers=2) as pool:
         runs = dict(zip([j[0] for j in jobs], pool.map(lambda j: _train(*j, args.timesteps, root, args.algo, args.config), jobs)))
     print(f"trained {len(runs)} runs in {time.time() - t0:.0f} s")
-    results = {"algo": args.algo, "config": args.config, "timesteps": args.timesteps, "seeds": args.seeds, "episodes": args.episodes, "reward": {}, "randomization": {}}
+    results = {"algo": args.algo, "config": args.config, "timesteps": args.timesteps, "seeds": args.seeds, "episodes": args.episodes, "reward": {}, "randomization": {}, "pooled": {}}
     with ThreadPoolExecutor(max_workers=2) as pool:
         nominal = dict(zip(runs, pool.map(lambda n: _evaluate(runs[n], "nominal_mixed", args.episodes) if "_dr_" in n else None, runs)))
         shifted = dict(zip(runs, pool.map(lambda n: _evaluate(runs[n], "shifted", args.episodes) if "dense" in n else None, runs)))
         # The hand-made controller on the same suites and seeds: the reference both tables need.
         reference = dict(zip(("nominal_mixed", "shifted"), pool.map(lambda suite: _evaluate(root / "baseline", suite, args.episodes, "baseline"), ("nominal_mixed", "shifted"))))
-    results["baseline"] = {suite: r["success_rate"] for suite, r in reference.items()}
-    for reward in REWARDS:
-        results["reward"][reward] = [nominal[f"{args.algo}_{reward}_dr_s{s}"]["success_rate"] for s in args.seeds]
-    for label, tag in (("on", "dr"), ("off", "nodr")):
-        results["randomization"][label] = [shifted[f"{args.algo}_dense_{tag}_s{s}"]["success_rate"] for s in args.seeds]
+    results["baseline"] = {suite: r["summary"]["success_rate"] for suite, r in reference.items()}
+    arms = {"reward": {reward: [nominal[f"{args.algo}_{reward}_dr_s{s}"] for s in args.seeds] for reward in REWARDS},
+            "randomization": {label: [shifted[f"{args.algo}_dense_{tag}_s{s}"] for s in args.seeds] for label, tag in (("on", "dr"), ("off", "nodr"))}}
+    for key, suite in (("reward", "nominal_mixed"), ("randomization", "shifted")):
+        results[key] = {arm: [r["summary"]["success_rate"] for r in runs_of_arm] for arm, runs_of_arm in arms[key].items()}
+        results["pooled"][key] = pooled(arms[key], reference[suite]["episodes"])
+    results["train_minutes"] = {name: _train_minutes(run) for name, run in runs.items()}
     (root / "results.json").write_text(json.dumps(results, indent=1))
     report = Path(args.report)
     report.mkdir(parents=True, exist_ok=True)
@@ -108,20 +113,69 @@ def main(argv: list[str] | None = None) -> int:
 SECTION = "## Ablations (issue 3)"
 
 
+def _train_minutes(run: Path) -> float | None:
+    """Wall time of a finished training run, its held-out evaluations included (run.json;
+    for a resumed run, the last part only)."""
+    seconds = json.loads((run / "run.json").read_text()).get("wall_seconds")
+    return None if seconds is None else seconds / 60
+
+
+def pooled(arms: dict[str, list[dict]], reference: list[dict]) -> dict:
+    """Each arm's episodes pooled over its seeds: successes, a Wilson interval, and won / lost
+    against the baseline controller on the same episodes (summed over the seeds: the
+    baseline episode is the same for each). Then each pair of arms, episode by episode
+    with the same training seed (run i of one arm against run i of the other)."""
+    from flipperctl.policies.evaluation import paired_outcomes, success_interval
+
+    out: dict = {"arms": {}, "pairs": {}}
+    for arm, runs in arms.items():
+        records = [e for r in runs for e in r["episodes"]]
+        wins = sum(bool(e["success"]) for e in records)
+        vs = [paired_outcomes(r["episodes"], reference) for r in runs]
+        won, lost = sum(v["won"] for v in vs), sum(v["lost"] for v in vs)
+        out["arms"][arm] = {"successes": wins, "episodes": len(records), "interval": success_interval(wins, len(records)),
+                            "vs_baseline": {"won": won, "lost": lost, "p_value": _sign_test(won, lost)}}
+    names = list(arms)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            vs = [paired_outcomes(ra["episodes"], rb["episodes"]) for ra, rb in zip(arms[a], arms[b])]
+            won, lost = sum(v["won"] for v in vs), sum(v["lost"] for v in vs)
+            out["pairs"][f"{a} vs {b}"] = {"won": won, "lost": lost, "p_value": _sign_test(won, lost)}
+    return out
+
+
+def _sign_test(won: int, lost: int) -> float:
+    from scipy.stats import binomtest
+
+    return float(binomtest(won, won + lost).pvalue) if won + lost else 1.0
+
+
 def table(results: dict) -> str:
     lines = [f"{results['algo'].upper()} (config `{results.get('config')}`), {results['timesteps']} steps per run, seeds {results['seeds']}, "
              f"{results['episodes']} evaluation episodes per run (`--episodes` per suite entry).", ""]
-    lines += ["| reward (randomisation on), `nominal_mixed` | success per seed | mean |", "|---|---|---|"]
-    for k, v in results["reward"].items():
-        lines.append(f"| {k} | {', '.join(f'{100 * x:.0f}%' for x in v)} | {100 * np.mean(v):.0f}% |")
-    if "baseline" in results:
-        lines.append(f"| (baseline controller, same episodes) | | {100 * results['baseline']['nominal_mixed']:.0f}% |")
-    lines += ["", "| randomisation (dense reward), `shifted` | success per seed | mean |", "|---|---|---|"]
-    for k, v in results["randomization"].items():
-        lines.append(f"| {k} | {', '.join(f'{100 * x:.0f}%' for x in v)} | {100 * np.mean(v):.0f}% |")
-    if "baseline" in results:
-        lines.append(f"| (baseline controller, same episodes) | | {100 * results['baseline']['shifted']:.0f}% |")
-    return "\n".join(lines) + "\n"
+    for key, head, suite in (("reward", "reward (randomisation on), `nominal_mixed`", "nominal_mixed"), ("randomization", "randomisation (dense reward), `shifted`", "shifted")):
+        pooled_arms = results.get("pooled", {}).get(key)
+        extra = " | pooled (95% interval) | vs baseline, won / lost (p) |" if pooled_arms else " |"
+        lines += [f"| {head} | success per seed | mean{extra}", "|---|---|---|" + ("---|---|" if pooled_arms else "")]
+        for arm, v in results[key].items():
+            row = f"| {arm} | {', '.join(f'{100 * x:.0f}%' for x in v)} | {100 * np.mean(v):.0f}% |"
+            if pooled_arms:
+                a = pooled_arms["arms"][arm]
+                lo, hi = a["interval"]
+                b = a["vs_baseline"]
+                row += f" {a['successes']} / {a['episodes']} ({100 * lo:.0f}-{100 * hi:.0f}%) | {b['won']} / {b['lost']} ({b['p_value']:.2g}) |"
+            lines.append(row)
+        if "baseline" in results:
+            lines.append(f"| (baseline controller, same episodes) | | {100 * results['baseline'][suite]:.0f}% |" + (" | |" if pooled_arms else ""))
+        if pooled_arms:
+            pairs = ", ".join(f"{name} {p['won']} / {p['lost']} (p {p['p_value']:.2g})" for name, p in results["pooled"][key]["pairs"].items())
+            lines += ["", f"Arms paired episode by episode, run by run (the same training seed), won / lost: {pairs}."]
+        lines.append("")
+    minutes = [m for m in results.get("train_minutes", {}).values() if m is not None]
+    if minutes:
+        lines.append(f"Training wall time per run (one core each, held-out evaluations included): median {np.median(minutes):.0f} min, {min(minutes):.0f}-{max(minutes):.0f} min.")
+        lines.append("")
+    return "\n".join(lines)
 
 
 def plot(results: dict, folder: Path) -> None:
@@ -136,11 +190,18 @@ def plot(results: dict, folder: Path) -> None:
         names = list(data)
         ax.bar(names, [100 * np.mean(data[n]) for n in names], color="C0", alpha=0.6)
         for i, n in enumerate(names):
-            ax.plot([i] * len(data[n]), [100 * v for v in data[n]], "ko")
+            ax.plot([i] * len(data[n]), [100 * v for v in data[n]], "ko", label="one seed" if i == 0 else None)
+        pooled_arms = results.get("pooled", {}).get(key)
+        if pooled_arms:  # the pooled rate's 95% interval, beside the seeds
+            for i, n in enumerate(names):
+                a = pooled_arms["arms"][n]
+                rate, (lo, hi) = a["successes"] / a["episodes"], a["interval"]
+                ax.errorbar(i + 0.15, 100 * rate, yerr=[[100 * (rate - lo)], [100 * (hi - rate)]], fmt="s", color="C1", ms=4, capsize=3,
+                            label="pooled, 95% interval" if i == 0 else None)
         if "baseline" in results:
             suite = "nominal_mixed" if key == "reward" else "shifted"
             ax.axhline(100 * results["baseline"][suite], color="C3", ls="--", label="baseline controller")
-            ax.legend(loc="lower right", fontsize=8)
+        ax.legend(loc="lower right", fontsize=8)
         ax.set_ylabel("success (%)")
         ax.set_ylim(0, 105)
         ax.set_title(f"{results['algo'].upper()}: {title}", fontsize=10)

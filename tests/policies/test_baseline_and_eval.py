@@ -140,6 +140,35 @@ def test_policy_report_gives_intervals_and_paired_outcomes():
     assert "| td3 | 3 / 1 (p 0.62) |" in text
 
 
+def test_ablation_tables_pool_seeds_and_pair_arms_episode_by_episode(tmp_path):
+    from flipperctl.tools.ablations import plot, pooled, table
+
+    def run(successes):
+        return {"episodes": [{"entry": "mixed", "seed": 20000 + i, "success": ok} for i, ok in enumerate(successes)]}
+
+    baseline = [True, True, False, False]
+    arms = {"dense": [run([True, True, True, False]), run([True, True, True, True])],  # wins 1 and 2 back, loses none
+            "sparse": [run([True, False, False, False]), run([True, True, False, False])]}  # loses 1, then level
+    out = pooled(arms, run(baseline)["episodes"])
+    assert out["arms"]["dense"]["successes"] == 7 and out["arms"]["dense"]["episodes"] == 8
+    assert out["arms"]["dense"]["vs_baseline"] == {"won": 3, "lost": 0, "p_value": 0.25}
+    assert out["arms"]["sparse"]["vs_baseline"] == {"won": 0, "lost": 1, "p_value": 1.0}
+    lo, hi = out["arms"]["sparse"]["interval"]
+    assert lo < 3 / 8 < hi
+    # dense against sparse, run 1 with run 1 (2 won) and run 2 with run 2 (2 won)
+    assert out["pairs"] == {"dense vs sparse": {"won": 4, "lost": 0, "p_value": 0.125}}
+    results = {"algo": "td3", "config": "c", "timesteps": 10, "seeds": [1, 2], "episodes": 4, "baseline": {"nominal_mixed": 0.5, "shifted": 0.5},
+               "reward": {"dense": [0.75, 1.0], "sparse": [0.25, 0.5]}, "randomization": {"on": [0.75, 1.0], "off": [0.25, 0.5]},
+               "pooled": {"reward": out, "randomization": pooled({"on": arms["dense"], "off": arms["sparse"]}, run(baseline)["episodes"])},
+               "train_minutes": {"a": 14.0, "b": 16.0}}
+    text = table(results)
+    assert "| dense | 75%, 100% | 88% | 7 / 8 (" in text and "| 3 / 0 (0.25) |" in text
+    assert "dense vs sparse 4 / 0 (p 0.12)" in text and "on vs off 4 / 0" in text
+    assert "median 15 min" in text
+    plot(results, tmp_path)
+    assert (tmp_path / "ablation_reward.png").stat().st_size > 0 and (tmp_path / "ablation_randomization.png").exists()
+
+
 def test_an_episode_does_not_depend_on_the_worker_count_or_the_episodes_before_it():
     # With 2 workers, the third episode runs first in a fresh environment; with 1, after two others in
     # the same one. Candidates evaluated with --workers 1 and 2 are paired by seed, so this must hold.
