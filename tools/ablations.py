@@ -100,10 +100,16 @@ def main(argv: list[str] | None = None) -> int:
     report.mkdir(parents=True, exist_ok=True)
     (report / "ablations.md").write_text(table(results))
     plot(results, report)
+    # The training runs' own held-out evaluations, and the baseline's on the same seeds.
+    from .ship_policy import baseline_on_held_out
+
+    curves = {reward: [json.loads((runs[f"{args.algo}_{reward}_dr_s{s}"] / "evaluations.json").read_text()) for s in args.seeds] for reward in REWARDS}
+    meta = json.loads((runs[f"{args.algo}_dense_dr_s{args.seeds[0]}"] / "run.json").read_text())
+    plot_curves(curves, report / "ablation_reward_curves.png", baseline_on_held_out(meta), f"{args.algo.upper()} `{args.config}`: reward presets")
     print(table(results))
     text = "\n".join([SECTION, "", f"Command: `python -m flipperctl.tools.ablations {arguments(argv)}`", "",
                       f"Machine: {machine}; {(time.time() - t0) / 60:.0f} min, two runs at a time (one core each).", "",
-                      table(results), f"Plots: {report / 'ablation_reward.png'}, {report / 'ablation_randomization.png'}.", ""])
+                      table(results), f"Plots: {report / 'ablation_reward.png'}, {report / 'ablation_randomization.png'}, {report / 'ablation_reward_curves.png'} (held-out success during training).", ""])
     if args.notes and Path(args.notes).exists():
         text += "\n" + Path(args.notes).read_text()
     update_section(Path(args.markdown), SECTION, text)
@@ -208,6 +214,35 @@ def plot(results: dict, folder: Path) -> None:
         fig.tight_layout()
         fig.savefig(folder / fname, dpi=110)
         plt.close(fig)
+
+
+
+def plot_curves(curves: dict[str, list[list[dict]]], out: Path, baseline: float | None, title: str) -> Path:
+    """Held-out success during training of each arm: a thin line per seed, the arm's mean thick."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.8))
+    for i, (arm, runs) in enumerate(curves.items()):
+        for recs in runs:
+            ax.plot([r["timesteps"] for r in recs], [100 * r["success_rate"] for r in recs], "-", color=f"C{i}", lw=0.8, alpha=0.5)
+        steps = sorted(set.intersection(*[{r["timesteps"] for r in recs} for recs in runs]))
+        mean = [100 * np.mean([next(r["success_rate"] for r in recs if r["timesteps"] == t) for recs in runs]) for t in steps]
+        ax.plot(steps, mean, "o-", color=f"C{i}", lw=2, label=f"{arm} (mean of {len(runs)})")
+    if baseline is not None:
+        ax.axhline(100 * baseline, color="0.4", ls="--", label=f"baseline controller ({100 * baseline:.0f}%)")
+    ax.set_xlabel("timesteps")
+    ax.set_ylabel("success on held-out seeds (%)")
+    ax.set_ylim(-2, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
 
 
 if __name__ == "__main__":

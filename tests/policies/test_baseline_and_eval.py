@@ -141,7 +141,7 @@ def test_policy_report_gives_intervals_and_paired_outcomes():
 
 
 def test_ablation_tables_pool_seeds_and_pair_arms_episode_by_episode(tmp_path):
-    from flipperctl.tools.ablations import plot, pooled, table
+    from flipperctl.tools.ablations import plot, plot_curves, pooled, table
 
     def run(successes):
         return {"episodes": [{"entry": "mixed", "seed": 20000 + i, "success": ok} for i, ok in enumerate(successes)]}
@@ -167,6 +167,8 @@ def test_ablation_tables_pool_seeds_and_pair_arms_episode_by_episode(tmp_path):
     assert "median 15 min" in text
     plot(results, tmp_path)
     assert (tmp_path / "ablation_reward.png").stat().st_size > 0 and (tmp_path / "ablation_randomization.png").exists()
+    curve = [{"timesteps": 25000, "success_rate": 0.5}, {"timesteps": 50000, "success_rate": 0.7}]
+    assert plot_curves({"dense": [curve, curve], "sparse": [curve]}, tmp_path / "curves.png", 0.6, "t").stat().st_size > 0
 
 
 def test_an_episode_does_not_depend_on_the_worker_count_or_the_episodes_before_it():
