@@ -10,7 +10,7 @@ its seeds (Wilson interval, won / lost against the baseline controller on the sa
 episodes), and each pair of arms episode by episode: 3 seeds x 40 episodes can rank
 arms that differ by more than the seed spread, not those within it.
 
-    python -m flipperctl.tools.ablations --timesteps 20000 --episodes 20
+    python -m flipperctl.tools.ablations --timesteps 60000 --episodes 40
 """
 
 from __future__ import annotations
@@ -58,10 +58,10 @@ def _evaluate(run: Path, suite: str, episodes: int, policy: str | None = None) -
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--algo", default="td3", choices=["td3", "a2c"])
-    ap.add_argument("--config", default="td3_residual_zero_climb", help="training config (default: td3_residual_zero_climb, the config of the TD3 shipped until 2026-12-16, with which the ablations in BENCHMARKS.md ran)")
+    ap.add_argument("--config", default="td3_residual_zero_climb_gamma99_mirror", help="training config (default: td3_residual_zero_climb_gamma99_mirror, the shipped TD3's)")
     ap.add_argument("--timesteps", type=int, default=60_000, help="budget per run (default: 60000)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
-    ap.add_argument("--episodes", type=int, default=20, help="evaluation episodes per run (default: 20)")
+    ap.add_argument("--episodes", type=int, default=40, help="evaluation episodes per run (default: 40)")
     ap.add_argument("--root", default=None, help="folder of the runs (default: runs/ablations/CONFIG); finished runs there are reused")
     ap.add_argument("--report", default="docs/ablations", help="folder for the table and plots")
     ap.add_argument("--markdown", default="BENCHMARKS.md", help="file whose ablation section is rewritten (default: BENCHMARKS.md)")
