@@ -283,14 +283,18 @@ def paired_outcomes(records: list[dict], reference: list[dict], entry: str | Non
     run: how many this policy won (crossed where the reference failed) and lost, and the exact McNemar
     p-value, a two-sided binomial test on the discordant pairs. Only the discordant pairs carry
     information on which of the two is better: 3 won and 1 lost is p 0.62."""
-    from scipy.stats import binomtest
-
     ref = {(r["entry"], r["seed"]): r["success"] for r in reference if entry is None or r["entry"] == entry}
     pairs = [(r["success"], ref[(r["entry"], r["seed"])]) for r in records if (r["entry"], r["seed"]) in ref]
     won = sum(1 for a, b in pairs if a and not b)
     lost = sum(1 for a, b in pairs if b and not a)
-    p = binomtest(won, won + lost).pvalue if won + lost else 1.0
-    return {"pairs": len(pairs), "won": won, "lost": lost, "p_value": float(p)}
+    return {"pairs": len(pairs), "won": won, "lost": lost, "p_value": sign_test(won, lost)}
+
+
+def sign_test(won: int, lost: int) -> float:
+    """Exact two-sided binomial test of won against lost discordant pairs (1.0 when there are none)."""
+    from scipy.stats import binomtest
+
+    return float(binomtest(won, won + lost).pvalue) if won + lost else 1.0
 
 
 def markdown_table(result: dict) -> str:

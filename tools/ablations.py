@@ -131,29 +131,23 @@ def pooled(arms: dict[str, list[dict]], reference: list[dict]) -> dict:
     against the baseline controller on the same episodes (summed over the seeds: the
     baseline episode is the same for each). Then each pair of arms, episode by episode
     with the same training seed (run i of one arm against run i of the other)."""
-    from flipperctl.policies.evaluation import paired_outcomes, success_interval
+    from flipperctl.policies.evaluation import paired_outcomes, sign_test, success_interval
+
+    def summed(comparisons: list[dict]) -> dict:
+        won, lost = sum(c["won"] for c in comparisons), sum(c["lost"] for c in comparisons)
+        return {"won": won, "lost": lost, "p_value": sign_test(won, lost)}
 
     out: dict = {"arms": {}, "pairs": {}}
     for arm, runs in arms.items():
         records = [e for r in runs for e in r["episodes"]]
         wins = sum(bool(e["success"]) for e in records)
-        vs = [paired_outcomes(r["episodes"], reference) for r in runs]
-        won, lost = sum(v["won"] for v in vs), sum(v["lost"] for v in vs)
         out["arms"][arm] = {"successes": wins, "episodes": len(records), "interval": success_interval(wins, len(records)),
-                            "vs_baseline": {"won": won, "lost": lost, "p_value": _sign_test(won, lost)}}
+                            "vs_baseline": summed([paired_outcomes(r["episodes"], reference) for r in runs])}
     names = list(arms)
     for i, a in enumerate(names):
         for b in names[i + 1:]:
-            vs = [paired_outcomes(ra["episodes"], rb["episodes"]) for ra, rb in zip(arms[a], arms[b])]
-            won, lost = sum(v["won"] for v in vs), sum(v["lost"] for v in vs)
-            out["pairs"][f"{a} vs {b}"] = {"won": won, "lost": lost, "p_value": _sign_test(won, lost)}
+            out["pairs"][f"{a} vs {b}"] = summed([paired_outcomes(ra["episodes"], rb["episodes"]) for ra, rb in zip(arms[a], arms[b])])
     return out
-
-
-def _sign_test(won: int, lost: int) -> float:
-    from scipy.stats import binomtest
-
-    return float(binomtest(won, won + lost).pvalue) if won + lost else 1.0
 
 
 def table(results: dict) -> str:
@@ -214,7 +208,6 @@ def plot(results: dict, folder: Path) -> None:
         fig.tight_layout()
         fig.savefig(folder / fname, dpi=110)
         plt.close(fig)
-
 
 
 def plot_curves(curves: dict[str, list[list[dict]]], out: Path, baseline: float | None, title: str) -> Path:
