@@ -110,6 +110,11 @@ class TimingConfig:
     # slower one from the cycle that finds its answer. Policy work never sits between
     # the TPDOs and the RPDOs.
     policy_wait: float = 0.003
+    # Move every object alive at configure() out of the garbage collector's reach
+    # (gc.freeze; undone at cleanup). A full automatic collection then scans only what
+    # the loop allocated, instead of the whole heap of modules, torch, the policy and the
+    # simulator: 100-900 ms measured, longer than the heartbeat timeout and a stop.
+    freeze_gc: bool = True
 
     def validate(self) -> None:
         for name in ("cycle_hz", "control_hz", "heartbeat_period", "heartbeat_timeout", "tpdo_wait", "bring_up_timeout", "sdo_timeout"):
@@ -126,6 +131,7 @@ class TimingConfig:
         _check(0.0 <= self.spin < 0.5 / self.cycle_hz, "timing.spin", f"must be in [0, half a cycle), got {self.spin}")
         _check(0.0 <= self.policy_wait < 0.5 / self.cycle_hz, "timing.policy_wait", f"must be in [0, half a cycle), got {self.policy_wait}")
         _check(isinstance(self.policy_nice, int) and 0 <= self.policy_nice <= 19, "timing.policy_nice", f"must be an int in [0, 19], got {self.policy_nice!r}")
+        _check(isinstance(self.freeze_gc, bool), "timing.freeze_gc", f"must be true or false, got {self.freeze_gc!r}")
         _check(self.policy_runner in POLICY_RUNNERS, "timing.policy_runner", f"must be one of {', '.join(POLICY_RUNNERS)}, got {self.policy_runner!r}")
 
     @property

@@ -30,6 +30,7 @@ Usage::
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 import time
@@ -194,6 +195,8 @@ class FlipperController:
         self.telemetry_path = Path(telemetry) if telemetry else None
         self.lifecycle = Lifecycle.UNCONFIGURED
         self.timing = TimingStats(t.period)
+        self._gc_frozen = False
+        self._gc_started: float | None = None
         self.stats = RxStats()
         self.cycle_index = 0
         self.policy_steps = 0  # observations handed to the policy
@@ -243,6 +246,11 @@ class FlipperController:
         """Bus up and every node set up by SDO; ends with the nodes OPERATIONAL."""
         self._require(Lifecycle.UNCONFIGURED)
         cfg = self.config
+        if cfg.timing.freeze_gc and not self._gc_frozen:
+            gc.freeze()  # see timing.freeze_gc
+            self._gc_frozen = True
+        if self._on_gc not in gc.callbacks:
+            gc.callbacks.append(self._on_gc)
         self._runner = make_policy_runner(self.policy, cfg.timing.policy_runner if self.realtime else "cycle", cfg.timing.policy_nice)
         self.drives, self.imu = {}, None
         own = cfg.bus.receive_own_messages or self.can_log_path is not None
@@ -438,7 +446,20 @@ class FlipperController:
         self._close()
         self._set_lifecycle(Lifecycle.FINALIZED)
 
+    def _on_gc(self, phase: str, info: dict[str, int]) -> None:
+        """gc.callbacks hook: every collection's pause goes into the timing report."""
+        if phase == "start":
+            self._gc_started = time.perf_counter()
+        elif self._gc_started is not None:
+            self.timing.gc_pauses.append(time.perf_counter() - self._gc_started)
+            self._gc_started = None
+
     def _close(self) -> None:
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
+        if self._gc_frozen:
+            gc.unfreeze()  # back to the oldest generation, collected as usual
+            self._gc_frozen = False
         if self._runner is not None:
             self._runner.close()
         if self._heartbeat_task is not None:

@@ -58,6 +58,7 @@ class TimingStats:
     latency: array = field(default_factory=lambda: array("d"))  # RPDOs sent - last TPDO received
     compute: array = field(default_factory=lambda: array("d"))  # cycle start -> RPDOs sent
     policy: array = field(default_factory=lambda: array("d"))  # one policy call (its own thread when real-time)
+    gc_pauses: array = field(default_factory=lambda: array("d"))  # garbage collections: the whole process stands still
     tpdo_timeouts: int = 0  # cycles whose TPDOs were not all in within timing.tpdo_wait
     overruns: int = 0
     skipped: int = 0
@@ -85,6 +86,8 @@ class TimingStats:
             "overruns": self.overruns,
             "skipped_cycles": self.skipped,
             "tpdo_timeouts": self.tpdo_timeouts,
+            "gc_collections": len(self.gc_pauses),
+            "gc_pause_max_ms": float(np.max(self.gc_pauses) * 1e3) if len(self.gc_pauses) else 0.0,
         }
 
 

@@ -274,6 +274,11 @@ class VirtualDrive(VirtualNode):
             self._consumer_last = now
             self._consumer_lost = False
 
+    def forgive_stall(self, seconds: float, now: float) -> None:
+        """The whole process stood still for ``seconds``: that time is not counted against the producer."""
+        if self._consumer_last is not None:
+            self._consumer_last = min(now, self._consumer_last + seconds)
+
     def check_consumer(self, now: float) -> None:
         """Called periodically: act on a lost controller heartbeat (monitoring starts at the first one)."""
         c = self.consumer()

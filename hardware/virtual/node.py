@@ -114,6 +114,13 @@ class VirtualNode:
         else:
             self.node.nmt.start_heartbeat(int(self.node.sdo[p.PRODUCER_HEARTBEAT].raw))
 
+    def heartbeat_overdue(self, silent_for: float) -> None:
+        """One heartbeat out of turn if this node produces them and ``silent_for`` s exceed its
+        period: what a real node, on a processor of its own, sent while this process stood still."""
+        nmt = self.node.nmt
+        if nmt._send_task is not None and not self.heartbeat_muted and silent_for * 1000.0 > nmt._heartbeat_time_ms:
+            self.send(p.HEARTBEAT_BASE + self.node_id, bytes([nmt._state]))
+
     def stop(self) -> None:
         self.node.nmt.stop_heartbeat()
 

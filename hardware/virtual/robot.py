@@ -47,6 +47,9 @@ from .plant import NumpyPlant, Plant, PlantCommand
 logger = logging.getLogger(__name__)
 
 MODES = ("lockstep", "realtime")
+# s: a service wake-up this much later than due is a stall of the whole process (the
+# service period is 5 ms; a loaded machine wakes it 1-10 ms late).
+STALL_FORGIVEN_AFTER = 0.02
 
 
 class VirtualRobot:
@@ -90,6 +93,7 @@ class VirtualRobot:
         self._thread: threading.Thread | None = None
         self.network: canopen.Network | None = None
         self._last_advance = 0.0
+        self._last_sync = time.monotonic()
         self._prev_track_velocity = np.zeros(2)
 
     # -- lifecycle ------------------------------------------------------------
@@ -183,7 +187,14 @@ class VirtualRobot:
         if len(data) > 1:
             self.malformed += 1
             return
+        now = time.monotonic()
+        since_last, self._last_sync = now - self._last_sync, now
         with self._lock:
+            # No SYNC for longer than a heartbeat period: the controller or this whole process
+            # stood still, the nodes' heartbeat threads with it. Their heartbeats go out before
+            # the TPDOs, so the controller, which waits for those, has them when it checks.
+            for node in self.nodes:
+                node.heartbeat_overdue(since_last)
             cmd = PlantCommand(
                 flipper_position=np.zeros(4), flipper_velocity=np.zeros(4),
                 flipper_torque_limit=np.zeros(4), track_velocity=np.zeros(2),
@@ -238,10 +249,19 @@ class VirtualRobot:
         self.imu.sample(np.asarray(r.gyro), np.asarray(r.accel), np.asarray(r.orientation_rpy))
 
     def _service(self) -> None:
+        woke = time.monotonic()
         while not self._stop.wait(self.service_period):
             now = time.monotonic()
+            # Woken this much late, the process stood still (a garbage collection, a call
+            # holding the GIL), the controller's heartbeat thread with it. A real drive's
+            # consumer runs on its own processor, and the heartbeat in the kernel (socketcan
+            # BCM): such a stall is no lost heartbeat, so the drives do not count it.
+            stalled = now - woke - self.service_period
+            woke = now
             with self._lock:
                 for d in self.drives.values():
+                    if stalled > STALL_FORGIVEN_AFTER:
+                        d.forgive_stall(stalled, now)
                     d.check_consumer(now)
                 if self.mode == "realtime" and now - self._last_advance > 2.0 * self.period:
                     self._advance(now)

@@ -5,8 +5,12 @@ tools/fault_matrix.py and the 60-seed agreement tools/agreement.py (results in
 BENCHMARKS.md).
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
+
+from flipperctl.hardware.config import HardwareConfig
 
 from flipperctl.hardware.virtual.faults import FaultSpec, NaNPolicy, SlowPolicy
 from flipperctl.policies.evaluation import make_eval_env, resolve_policy, run_episode
@@ -199,3 +203,58 @@ def test_the_timing_report_covers_the_drive_loop_only():
     rec = run_over_can(POLICY, "flat", 0.0, 0, max_seconds=1.0)
     assert rec["cycles"] == 100
     assert rec["report"]["timing"]["cycles"] == rec["cycles"]
+
+
+def _stall_at_cycle(k: int, stall):
+    """on_cycle hook: call ``stall()`` once, after the k-th drive-loop cycle."""
+    seen = {"n": 0}
+
+    def on_cycle(ctl, plant, vr):
+        seen["n"] += 1
+        if seen["n"] == k:
+            stall()
+    return on_cycle
+
+
+def test_a_full_collection_in_the_drive_loop_scans_only_what_the_loop_allocated():
+    # The CI failure of session 11: front_left raised EMCY 0x8130 after 12 of 100 cycles, its
+    # consumer having seen no controller heartbeat for 250 ms. An automatic full collection of
+    # the test process's heap stops every thread that long (a collection of 1e6 objects here:
+    # 580-650 ms). The controller freezes what is alive at configure(), so it is never scanned.
+    import gc
+
+    ballast = [[i, (i,)] for i in range(300_000)]  # alive before configure, like modules and weights
+    frozen = []
+    rec = run_over_can(POLICY, "flat", 0.0, 0, max_seconds=1.0,
+                       on_cycle=_stall_at_cycle(10, lambda: (frozen.append(gc.get_freeze_count()), gc.collect())))
+    assert frozen[0] > len(ballast)
+    assert gc.get_freeze_count() == 0  # cleanup gave the objects back to the collector
+    assert rec["cycles"] == 100 and not rec["safety_stopped"]
+    timing = rec["report"]["timing"]
+    assert timing["gc_collections"] >= 1 and timing["gc_pause_max_ms"] > 0.0
+    del ballast
+
+
+def test_a_whole_process_stall_is_no_lost_controller_heartbeat_to_the_virtual_drives():
+    # A real drive's heartbeat consumer runs on its own processor and socketcan sends the
+    # controller's heartbeat from the kernel; the virtual drives share the controller's
+    # interpreter. A stall of all its threads (here: the GIL held 0.6 s) is not counted against
+    # the producer. test_drives_fault_when_controller_heartbeat_is_lost shows that a heartbeat
+    # that does stop is still caught within three periods.
+    import sys
+    import time
+
+    def hold_the_gil():
+        interval = sys.getswitchinterval()
+        sys.setswitchinterval(1.0)  # no other thread runs until this one waits
+        try:
+            end = time.monotonic() + 0.6
+            while time.monotonic() < end:
+                pass
+        finally:
+            sys.setswitchinterval(interval)
+
+    cfg = HardwareConfig()
+    cfg = dataclasses.replace(cfg, timing=dataclasses.replace(cfg.timing, freeze_gc=False))
+    rec = run_over_can(POLICY, "flat", 0.0, 0, max_seconds=1.0, hardware_config=cfg, on_cycle=_stall_at_cycle(10, hold_the_gil))
+    assert rec["cycles"] == 100 and not rec["safety_stopped"], rec["report"]["safety"]["events"]
