@@ -23,6 +23,7 @@ from flipperctl.hardware.virtual.drive import STATUS_BITS
     ({"units": {"track_counts_per_m": -1.0}}, "units.track_counts_per_m"),
     ({"safety": {"torque_margin": 0.5}}, "safety.torque_margin"),
     ({"timing": {"no_such_thing": 1}}, "timing.no_such_thing"),
+    ({"timing": {"freeze_gc": "yes"}}, "timing.freeze_gc"),
     ({"sensors": {}}, "sensors"),
 ])
 def test_config_errors_name_the_field(override, field):
