@@ -219,8 +219,8 @@ def _stall_at_cycle(k: int, stall):
 def test_a_full_collection_in_the_drive_loop_scans_only_what_the_loop_allocated():
     # The CI failure of session 11: front_left raised EMCY 0x8130 after 12 of 100 cycles, its
     # consumer having seen no controller heartbeat for 250 ms. An automatic full collection of
-    # the test process's heap stops every thread that long (a collection of 1e6 objects here:
-    # 580-650 ms). The controller freezes what is alive at configure(), so it is never scanned.
+    # the test process's heap stops every thread that long (with 1e6 more objects: 360-650 ms,
+    # tools/gc_pause.py). The controller freezes what is alive at configure(), so it is never scanned.
     import gc
 
     ballast = [[i, (i,)] for i in range(300_000)]  # alive before configure, like modules and weights
@@ -258,3 +258,11 @@ def test_a_whole_process_stall_is_no_lost_controller_heartbeat_to_the_virtual_dr
     cfg = dataclasses.replace(cfg, timing=dataclasses.replace(cfg.timing, freeze_gc=False))
     rec = run_over_can(POLICY, "flat", 0.0, 0, max_seconds=1.0, hardware_config=cfg, on_cycle=_stall_at_cycle(10, hold_the_gil))
     assert rec["cycles"] == 100 and not rec["safety_stopped"], rec["report"]["safety"]["events"]
+
+
+def test_the_gc_pause_script_refuses_bad_arguments(capsys):
+    from flipperctl.tools.gc_pause import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--runs", "0"])
+    assert exc.value.code == 2 and "--runs must be >= 1" in capsys.readouterr().err
