@@ -265,4 +265,4 @@ def test_the_gc_pause_script_refuses_bad_arguments(capsys):
 
     with pytest.raises(SystemExit) as exc:
         main(["--runs", "0"])
-    assert exc.value.code == 2 and "--runs must be >= 1" in capsys.readouterr().err
+    assert exc.value.code == 2 and "--runs >= 1" in capsys.readouterr().err
