@@ -113,7 +113,7 @@ class TimingConfig:
     # Move every object alive at configure() out of the garbage collector's reach
     # (gc.freeze; undone at cleanup). A full automatic collection then scans only what
     # the loop allocated, instead of the whole heap of modules, torch, the policy and the
-    # simulator: 100-900 ms measured, longer than the heartbeat timeout and a stop.
+    # simulator: 100-900 ms measured (tools/gc_pause.py), longer than the heartbeat timeout.
     freeze_gc: bool = True
 
     def validate(self) -> None:

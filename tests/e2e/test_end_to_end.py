@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from flipperctl.hardware.config import HardwareConfig
-
 from flipperctl.hardware.virtual.faults import FaultSpec, NaNPolicy, SlowPolicy
 from flipperctl.policies.evaluation import make_eval_env, resolve_policy, run_episode
 from flipperctl.robot import DEFAULT_ROBOT
