@@ -246,11 +246,10 @@ class FlipperController:
         """Bus up and every node set up by SDO; ends with the nodes OPERATIONAL."""
         self._require(Lifecycle.UNCONFIGURED)
         cfg = self.config
-        if cfg.timing.freeze_gc and not self._gc_frozen:
+        if cfg.timing.freeze_gc:
             gc.freeze()  # see timing.freeze_gc
             self._gc_frozen = True
-        if self._on_gc not in gc.callbacks:
-            gc.callbacks.append(self._on_gc)
+        gc.callbacks.append(self._on_gc)  # _close removes it (configure runs once, from UNCONFIGURED)
         self._runner = make_policy_runner(self.policy, cfg.timing.policy_runner if self.realtime else "cycle", cfg.timing.policy_nice)
         self.drives, self.imu = {}, None
         own = cfg.bus.receive_own_messages or self.can_log_path is not None

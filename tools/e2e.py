@@ -16,6 +16,7 @@ import itertools
 import os
 import time
 from pathlib import Path
+from typing import Callable
 
 import can
 import numpy as np
@@ -31,6 +32,17 @@ from .e2e_policy import controller_policy
 
 _channels = itertools.count()
 REARM_PATIENCE = 2.0  # s the operator keeps trying to re-arm after a fault cleared
+
+
+def once_after_cycle(k: int, action: Callable[[], object]) -> Callable[..., None]:
+    """An ``on_cycle`` hook for run_over_can: calls ``action()`` once, after the k-th drive-loop cycle."""
+    seen = {"n": 0}
+
+    def on_cycle(ctl, plant, vr) -> None:
+        seen["n"] += 1
+        if seen["n"] == k:
+            action()
+    return on_cycle
 
 
 def run_over_can(

@@ -12,7 +12,6 @@ are kept alive before the controller is configured, standing in for a long-lived
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import gc
 import statistics
 import time
@@ -20,22 +19,14 @@ from pathlib import Path
 
 from ..hardware.config import HardwareConfig
 from .benchmarks_md import arguments, machine_line, update_section
-from .e2e import run_over_can
+from .e2e import once_after_cycle, run_over_can
 
 SECTION = "## Garbage-collection pauses in the drive loop (issue 4)"
 
 
 def one_run(freeze: bool) -> dict:
-    cfg = HardwareConfig()
-    cfg = dataclasses.replace(cfg, timing=dataclasses.replace(cfg.timing, freeze_gc=freeze))
-    seen = {"n": 0}
-
-    def on_cycle(ctl, plant, vr) -> None:
-        seen["n"] += 1
-        if seen["n"] == 10:
-            gc.collect()
-
-    rec = run_over_can("shipped", "flat", 0.0, 0, max_seconds=1.0, on_cycle=on_cycle, hardware_config=cfg)
+    cfg = HardwareConfig.from_dict({"timing": {"freeze_gc": freeze}})
+    rec = run_over_can("shipped", "flat", 0.0, 0, max_seconds=1.0, on_cycle=once_after_cycle(10, gc.collect), hardware_config=cfg)
     return {"pause_ms": rec["report"]["timing"]["gc_pause_max_ms"], "cycles": rec["cycles"], "stopped": rec["safety_stopped"]}
 
 

@@ -5,8 +5,6 @@ tools/fault_matrix.py and the 60-seed agreement tools/agreement.py (results in
 BENCHMARKS.md).
 """
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -14,7 +12,7 @@ from flipperctl.hardware.config import HardwareConfig
 from flipperctl.hardware.virtual.faults import FaultSpec, NaNPolicy, SlowPolicy
 from flipperctl.policies.evaluation import make_eval_env, resolve_policy, run_episode
 from flipperctl.robot import DEFAULT_ROBOT
-from flipperctl.tools.e2e import run_over_can
+from flipperctl.tools.e2e import once_after_cycle, run_over_can
 from flipperctl.tools.fault_matrix import ONSET, Scenario, log_check, run_scenario
 
 POLICY = "shipped"
@@ -204,17 +202,6 @@ def test_the_timing_report_covers_the_drive_loop_only():
     assert rec["report"]["timing"]["cycles"] == rec["cycles"]
 
 
-def _stall_at_cycle(k: int, stall):
-    """on_cycle hook: call ``stall()`` once, after the k-th drive-loop cycle."""
-    seen = {"n": 0}
-
-    def on_cycle(ctl, plant, vr):
-        seen["n"] += 1
-        if seen["n"] == k:
-            stall()
-    return on_cycle
-
-
 def test_a_full_collection_in_the_drive_loop_scans_only_what_the_loop_allocated():
     # The CI failure of session 11: front_left raised EMCY 0x8130 after 12 of 100 cycles, its
     # consumer having seen no controller heartbeat for 250 ms. An automatic full collection of
@@ -225,7 +212,7 @@ def test_a_full_collection_in_the_drive_loop_scans_only_what_the_loop_allocated(
     ballast = [[i, (i,)] for i in range(300_000)]  # alive before configure, like modules and weights
     frozen = []
     rec = run_over_can(POLICY, "flat", 0.0, 0, max_seconds=1.0,
-                       on_cycle=_stall_at_cycle(10, lambda: (frozen.append(gc.get_freeze_count()), gc.collect())))
+                       on_cycle=once_after_cycle(10, lambda: (frozen.append(gc.get_freeze_count()), gc.collect())))
     assert frozen[0] > len(ballast)
     assert gc.get_freeze_count() == 0  # cleanup gave the objects back to the collector
     assert rec["cycles"] == 100 and not rec["safety_stopped"]
@@ -253,9 +240,8 @@ def test_a_whole_process_stall_is_no_lost_controller_heartbeat_to_the_virtual_dr
         finally:
             sys.setswitchinterval(interval)
 
-    cfg = HardwareConfig()
-    cfg = dataclasses.replace(cfg, timing=dataclasses.replace(cfg.timing, freeze_gc=False))
-    rec = run_over_can(POLICY, "flat", 0.0, 0, max_seconds=1.0, hardware_config=cfg, on_cycle=_stall_at_cycle(10, hold_the_gil))
+    cfg = HardwareConfig.from_dict({"timing": {"freeze_gc": False}})
+    rec = run_over_can(POLICY, "flat", 0.0, 0, max_seconds=1.0, hardware_config=cfg, on_cycle=once_after_cycle(10, hold_the_gil))
     assert rec["cycles"] == 100 and not rec["safety_stopped"], rec["report"]["safety"]["events"]
 
 
