@@ -4,8 +4,10 @@ The learner's gradient steps, not the simulator, set the pace of TD3 training he
 environments wait on them (BENCHMARKS.md, "A penalty before the tanh"). This times
 ``TD3.train`` alone on random transitions with the shipped config's sizes (224
 observations, 5 actions, 256x256 networks, batch 256), so the figure is the learner's.
+``--width`` times narrower networks too (two hidden layers of that width).
 
     python -m flipperctl.tools.bench_td3_learner --threads 1 2 --steps 200
+    python -m flipperctl.tools.bench_td3_learner --threads 1 --width 256 128
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ import gymnasium as gym
 import numpy as np
 
 
-def time_gradient_steps(threads: int, steps: int, repeats: int = 3, obs_dim: int = 224, act_dim: int = 5) -> list[float]:
+def time_gradient_steps(threads: int, steps: int, repeats: int = 3, obs_dim: int = 224, act_dim: int = 5,
+                        width: int = 256) -> list[float]:
     """Milliseconds per gradient step, one figure per repeat."""
     import torch
     from stable_baselines3 import TD3
@@ -39,7 +42,7 @@ def time_gradient_steps(threads: int, steps: int, repeats: int = 3, obs_dim: int
             return np.zeros(obs_dim, np.float32), 0.0, False, False, {}
 
     model = TD3("MlpPolicy", Blank(), device="cpu", seed=0, batch_size=256, buffer_size=5000, learning_starts=0,
-                policy_kwargs={"net_arch": [256, 256]})
+                policy_kwargs={"net_arch": [width, width]})
     model.set_logger(configure(None, []))
     rng = np.random.default_rng(0)
     for _ in range(3000):
@@ -58,15 +61,17 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--width", type=int, nargs="+", default=[256], help="hidden-layer widths to time (256: the shipped config's)")
     args = ap.parse_args(argv)
-    if min(args.threads) < 1 or args.steps < 1:
-        print("error: --threads and --steps must be >= 1", file=sys.stderr)
+    if min(args.threads) < 1 or args.steps < 1 or min(args.width) < 1:
+        print("error: --threads, --steps and --width must be >= 1", file=sys.stderr)
         return 2
-    print("| torch threads | ms per gradient step (median of 3) |")
-    print("|---|---|")
-    for n in args.threads:
-        ms = time_gradient_steps(n, args.steps)
-        print(f"| {n} | {statistics.median(ms):.1f} ({', '.join(f'{m:.1f}' for m in ms)}) |")
+    print("| networks | torch threads | ms per gradient step (median of 3) |")
+    print("|---|---|---|")
+    for w in args.width:
+        for n in args.threads:
+            ms = time_gradient_steps(n, args.steps, width=w)
+            print(f"| {w}x{w} | {n} | {statistics.median(ms):.1f} ({', '.join(f'{m:.1f}' for m in ms)}) |")
     return 0
 
 
