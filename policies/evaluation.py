@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import json
 import tomllib
-from collections import Counter, defaultdict
+from collections import Counter, defaultdict, deque
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -32,6 +32,7 @@ Policy = Callable[[np.ndarray], np.ndarray]
 RESIDUAL_SATURATED = 0.9  # |network output| above this counts as pinned at the residual's bound
 TANH_FLAT = 0.01  # tanh's gradient below this (|pre-tanh| > 3): too flat for the actor's gradient to move the output
 SUITE_DIR = Path(__file__).resolve().parent / "suites"
+END_WINDOW = 20  # control steps (1 s at 20 Hz) over which the belly's load at the end is averaged
 
 
 def run_episode(env, policy: Policy, seed: int, options: dict | None = None, max_steps: int | None = None, trace: bool = False) -> dict:
@@ -41,6 +42,7 @@ def run_episode(env, policy: Policy, seed: int, options: dict | None = None, max
     limit = max_steps or (env.spec.max_episode_steps if env.spec and env.spec.max_episode_steps else 1200)
     ret, max_pitch, max_roll, rates, energy, collisions = 0.0, 0.0, 0.0, [], 0.0, 0
     steps, last = 0, info
+    push: deque[np.ndarray] = deque(maxlen=END_WINDOW)  # the terrain's push on the body box, last steps
     rows = []
     # A residual policy: how far its network pulls off the baseline controller (|output| in [0, 1]).
     residual = policy.network if getattr(policy, "residual_scale", 0.0) > 0 else None
@@ -63,6 +65,7 @@ def run_episode(env, policy: Policy, seed: int, options: dict | None = None, max
         rates.append(last["pitch_rate"])
         energy += last["flipper_energy"]
         collisions += int(last["body_collision"])
+        push.append(np.asarray(last.get("body_contact_push", np.zeros(3)), dtype=float))
         if trace:
             rows.append(
                 {
@@ -93,6 +96,12 @@ def run_episode(env, policy: Policy, seed: int, options: dict | None = None, max
         "stuck": bool(last.get("stuck", False)),
         "body_collision_steps": collisions,
         "progress_fraction": float(np.clip((last.get("x", start_x) - start_x) / max(goal_x - start_x, 1e-6), 0.0, 1.0)),
+        # Where and how it ended: the obstacle it stalled or tipped at, and how hard the terrain
+        # pushed on the body box over the last second, in shares of the robot's weight: up on the
+        # belly (high-centred: the belts carry little and spin) and back on the front face (it ran
+        # into a face the belts did not climb). One step's contact force is too jumpy to tell.
+        "end_obstacle": _end_obstacle(env, last.get("x", start_x)),
+        "end_body_push": _end_push(env, push),
         "randomization": info.get("randomization", {}),
     }
     if residual_abs:
@@ -104,6 +113,17 @@ def run_episode(env, policy: Policy, seed: int, options: dict | None = None, max
     if trace:
         rec["trace"] = rows
     return rec
+
+
+def _end_obstacle(env, x: float) -> str:
+    seg = env.unwrapped.course.segment_at(x)
+    return seg.family if seg is not None else "start"
+
+
+def _end_push(env, push: deque) -> dict:
+    world = env.unwrapped.world
+    f = np.mean(push, axis=0) / (world.total_mass * world.physics.gravity) if push else np.zeros(3)
+    return {"belly": float(f[2]), "front": float(-f[0])}
 
 
 # -- policies by name -----------------------------------------------------------
@@ -265,7 +285,30 @@ def summarize(records: list[dict]) -> dict:
     out["by_entry"] = {k: _stats(v) for k, v in by_entry.items()}
     out["by_family"] = {k: _stats(v) for k, v in sorted(by_family.items())}
     out["by_difficulty"] = {k: _stats(v) for k, v in sorted(by_bin.items())}
+    out["failures_by_obstacle"] = failures_by_obstacle(records)
     return out
+
+
+BODY_PUSHED = 0.5  # share of the weight on the body box, belly or front face, that makes it the stall's cause
+
+
+def failures_by_obstacle(records: list[dict]) -> dict:
+    """Failed episodes by the obstacle they ended at: how many, tipped, stuck, and of those stuck,
+    high-centred (the belly carries more than BODY_PUSHED of the weight) or with the front face
+    against the obstacle (pushed back by as much). Records without ``end_obstacle`` (measured
+    before it existed) are left out."""
+    out: dict[str, dict] = {}
+    for r in records:
+        if r["success"] or "end_obstacle" not in r:
+            continue
+        c = out.setdefault(r["end_obstacle"], {"failed": 0, "tipped": 0, "stuck": 0, "high_centred": 0, "front_face": 0})
+        push = r["end_body_push"]
+        c["failed"] += 1
+        c["tipped"] += int(r["tipped"])
+        c["stuck"] += int(r["stuck"])
+        c["high_centred"] += int(r["stuck"] and push["belly"] > BODY_PUSHED)
+        c["front_face"] += int(r["stuck"] and push["front"] > BODY_PUSHED)
+    return dict(sorted(out.items(), key=lambda kv: (-kv[1]["failed"], kv[0])))
 
 
 def success_interval(successes: int, episodes: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -312,6 +355,14 @@ def markdown_table(result: dict) -> str:
             f"{st['mean_max_abs_roll_deg']:.1f} | {st['mean_rms_pitch_rate']:.3f} | {st['mean_flipper_energy']:.1f} | {st['tip_overs']} | "
             f"{st['mean_body_collision_steps']:.1f} |"
         )
+    if s.get("failures_by_obstacle"):
+        parts = []
+        for fam, c in s["failures_by_obstacle"].items():
+            how = [f"{c[k]} {k.replace('_', ' ')}" for k in ("tipped", "stuck", "high_centred", "front_face") if c[k]]
+            parts.append(f"{fam} {c['failed']}" + (f" ({', '.join(how)})" if how else ""))
+        lines += ["", f"Failures by the obstacle they ended at: {'; '.join(parts)}. Of those stuck, high centred: the "
+                  f"belly carries more than {BODY_PUSHED:.0%} of the weight; front face: the body's front is pushed back "
+                  "by as much."]
     if "mean_residual_abs" in s:
         lines += ["", f"Residual network: mean |output| {s['mean_residual_abs']:.2f} of its bound 1, "
                   f"{100 * s['residual_saturated_share']:.0f}% of outputs above {RESIDUAL_SATURATED} (pinned at the bound)"

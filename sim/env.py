@@ -169,7 +169,6 @@ class FlipperEnv(gym.Env):
         left, right = self.operator.track_speeds(float(self._reading.orientation_rpy[2]))
         self.world.set_track_speeds(left, right)
         energy = 0.0
-        body_force = 0.0
         world, traj = self.world, self.trajectory
         for _ in range(n):
             self._apply_due_commands()
@@ -179,7 +178,7 @@ class FlipperEnv(gym.Env):
             self._physics_step += 1
         st = world.true_state()
         energy = float(np.abs(st.flipper_torque * st.flipper_velocity).sum()) * n * self.physics_dt
-        body_force = world.body_contact_force()
+        body_force, body_push = world.body_contacts()
         self._step_count += 1
 
         self._reading = self.sensors.read(rng, st)
@@ -217,6 +216,7 @@ class FlipperEnv(gym.Env):
             "roll_rate": float(body_rates[0]),
             "pitch_rate": float(body_rates[1]),
             "body_contact_force": body_force,
+            "body_contact_push": body_push,  # the same contacts' resultant, robot frame (N)
             "body_collision": body_force > 1.0,
             "flipper_effort": effort,
             "flipper_torque": float(np.abs(st.flipper_torque).sum() / (4 * self.robot.flipper.max_torque)),

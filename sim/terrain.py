@@ -72,6 +72,15 @@ class Course:
     def name(self) -> str:
         return "+".join(s.family for s in self.segments)
 
+    def segment_at(self, x: float) -> Segment | None:
+        """The segment whose stretch of course holds ``x``: from the start of its approach to the
+        start of the next segment's (its exit floor included); None before the first one."""
+        found = None
+        for seg in self.segments:
+            if seg.x_start <= x:
+                found = seg
+        return found
+
 
 class CourseBuilder:
     """Appends floor and obstacles along x, tracking the current end and height.

@@ -299,8 +299,18 @@ class TrackedRobotSim:
 
     def body_contact_force(self) -> float:
         """Total normal force on the body box (not belts or flippers) from the terrain, N."""
+        return self.body_contacts()[0]
+
+    def body_contacts(self) -> tuple[float, np.ndarray]:
+        """The terrain's push on the body box (not belts or flippers): the sum of its normal
+        forces (N) and their resultant in the robot's frame (N; +z lifts the belly, -x pushes the
+        front face back), which tells a high-centred robot from one that ran into a face."""
         cts = p.getContactPoints(bodyA=self.robot_id, linkIndexA=-1, physicsClientId=self.client)
-        return float(sum(ct[9] for ct in cts))
+        if not cts:
+            return 0.0, np.zeros(3)
+        forces = np.array([ct[9] for ct in cts])
+        normals = np.array([ct[7] for ct in cts], dtype=float)  # normalOnB: from the ground into the robot
+        return float(forces.sum()), self.rotation().T @ (forces @ normals)
 
     def contact_normals(self) -> tuple[np.ndarray, np.ndarray]:
         """The robot's contacts with the terrain now: unit normals into the robot (k x 3) and normal forces (k, N).

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flipperctl.policies.baseline import BaselineController
-from flipperctl.policies.evaluation import evaluate, load_suite, markdown_table, run_episode
+from flipperctl.policies.evaluation import evaluate, load_suite, markdown_table, run_episode, summarize
 from flipperctl.sim.env import FlipperEnv
 
 
@@ -52,6 +52,23 @@ def test_suite_file_runs_and_reports_per_episode_records_and_summary(tmp_path):
     assert result["episodes"][2]["randomization"]["mass"] == 1.2
     assert "| flat | 2 | 100% |" in markdown_table(result)
     json.dumps({k: v for k, v in result.items() if k != "episodes"})
+
+
+def test_a_failed_episode_says_which_obstacle_stopped_it_and_what_held_the_body():
+    # Rough ground at its top difficulty (blocks up to 0.15 m, belly clearance 0.04 m): on this
+    # seed the baseline drives the body's front face into a block and stalls there (measured).
+    env = FlipperEnv(terrain="rough", difficulty=1.0, randomize=False)
+    try:
+        rec = run_episode(env, BaselineController(env.builder, env.mapping), 4)
+    finally:
+        env.close()
+    assert rec["stuck"] and not rec["success"] and rec["end_obstacle"] == "rough"
+    assert rec["end_body_push"]["front"] > 1.0  # pushed back by more than its weight
+    crossed = dict(rec, success=True, stuck=False, seed=5, entry="rough")
+    summary = summarize([dict(rec, entry="rough"), crossed])
+    assert summary["failures_by_obstacle"] == {"rough": {"failed": 1, "tipped": 0, "stuck": 1, "high_centred": 0, "front_face": 1}}
+    table = markdown_table({"suite": "s", "policy": "baseline", "summary": summary})
+    assert "Failures by the obstacle they ended at: rough 1 (1 stuck, 1 front face)" in table
 
 
 def test_suite_entries_of_one_terrain_need_distinct_names(tmp_path):

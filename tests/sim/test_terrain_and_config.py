@@ -34,6 +34,17 @@ def test_mixed_course_chains_several_families():
     assert all(a[1] <= b[0] for a, b in zip(xs, xs[1:]))
 
 
+def test_segment_at_finds_the_stretch_of_course_a_position_is_on():
+    c = build_course("mixed", 0.5, np.random.default_rng(1))
+    first, *rest = c.segments
+    assert c.segment_at(first.x_start - 0.01) is None  # still on the start pad
+    for seg, nxt in zip(c.segments, rest):
+        assert c.segment_at(seg.x_start) is seg
+        assert c.segment_at(0.5 * (seg.x_end + nxt.x_start)) is seg  # its exit floor
+        assert c.segment_at(nxt.x_start) is nxt
+    assert c.segment_at(c.goal_x + 5.0) is c.segments[-1]
+
+
 def _family_counts(families: tuple[str, ...], courses: int = 300) -> dict[str, int]:
     config = EnvConfig.from_dict({"terrain": {"mixed_families": list(families)}}).terrain
     rng = np.random.default_rng(3)
