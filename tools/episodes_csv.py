@@ -16,7 +16,8 @@ import sys
 from pathlib import Path
 
 RESIDUAL_COLUMNS = ("residual_mean_abs", "residual_saturated_share", "residual_flat_share")
-COLUMNS = ("policy", "suite", "entry", "seed", "terrain", "difficulty", "success", "tipped", "stuck", *RESIDUAL_COLUMNS)
+END_COLUMNS = ("end_obstacle", "end_belly_push", "end_front_push")  # from 2026-12-18 (fourteenth session) on
+COLUMNS = ("policy", "suite", "entry", "seed", "terrain", "difficulty", "success", "tipped", "stuck", *END_COLUMNS, *RESIDUAL_COLUMNS)
 
 
 def rows(name: str, result: dict) -> list[dict]:
@@ -25,6 +26,10 @@ def rows(name: str, result: dict) -> list[dict]:
         row = {"policy": name, "suite": result["suite"], "entry": e["entry"], "seed": e["seed"], "terrain": e["terrain"],
                "difficulty": round(e["difficulty"], 4), "success": int(e["success"]), "tipped": int(e["tipped"]),
                "stuck": int(e["stuck"])}
+        push = e.get("end_body_push")  # evaluations from before it existed leave these empty
+        row["end_obstacle"] = e.get("end_obstacle", "")
+        row["end_belly_push"] = round(push["belly"], 3) if push else ""
+        row["end_front_push"] = round(push["front"], 3) if push else ""
         for k in RESIDUAL_COLUMNS:  # residual policies only; a column an older eval did not write stays empty
             row[k] = round(e[k], 4) if k in e else ""
         out.append(row)

@@ -214,6 +214,7 @@ def test_episodes_csv_flattens_eval_files_one_row_per_episode(tmp_path, capsys):
     assert [int(r["seed"]) for r in rows[:2]] == [e["seed"] for e in result["episodes"]]
     assert [int(r["success"]) for r in rows[:2]] == [int(e["success"]) for e in result["episodes"]]
     assert rows[0]["suite"] == "two" and rows[0]["residual_mean_abs"] == ""  # the baseline has no residual
+    assert rows[0]["end_obstacle"] == "flat" and float(rows[0]["end_front_push"]) == 0.0
     assert episodes_csv.main(["--out", str(out), "no-equals-sign"]) == 2
     assert episodes_csv.main(["--out", str(out), f"x={tmp_path / 'missing.json'}"]) == 2
     assert "no file" in capsys.readouterr().err
@@ -245,3 +246,28 @@ def test_stairs_stall_reports_how_stuck_episodes_end(tmp_path, capsys):
         stairs_stall.main(["--episodes", "0"])
     with pytest.raises(SystemExit):
         stairs_stall.main(["--difficulties", "1.5"])
+
+
+def test_where_failed_reruns_only_the_failed_episodes_and_counts_them_by_obstacle(tmp_path, capsys):
+    from flipperctl.tools import where_failed
+
+    suite = tmp_path / "rough_top.toml"
+    suite.write_text('name = "rough_top"\nseed = 4\nepisodes = 2\n[[entry]]\nterrain = "rough"\ndifficulty = [1.0, 1.0]\n'
+                     "[entry.config.randomization]\nenabled = false\n")
+    # Seed 4 is the front-face stall of the test above; seed 5 is said to be crossed, so it is not re-run.
+    earlier = tmp_path / "eval.json"
+    earlier.write_text(json.dumps({"suite": "rough_top", "episodes": [{"entry": "rough", "seed": 4, "success": False},
+                                                                     {"entry": "rough", "seed": 5, "success": True}]}))
+    out = tmp_path / "where.json"
+    assert where_failed.main(["--policy", "baseline", "--episodes", str(earlier), "--suite", str(suite), "--workers", "1", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "1 failed episodes re-run, 1 failed again" in printed and "| rough | 1 | 0 | 1 | 0 | 1 |" in printed
+    result = json.loads(out.read_text())
+    assert [r["seed"] for r in result["episodes"]] == [4]
+    assert result["counts"] == {"rough": {"failed": 1, "tipped": 0, "stuck": 1, "high_centred": 0, "front_face": 1}}
+    # Episodes of another suite, and a CSV without the policy and suite its rows are for, are refused.
+    assert where_failed.main(["--policy", "baseline", "--episodes", str(earlier), "--suite", "nominal"]) == 2
+    table = tmp_path / "episodes.csv"
+    table.write_text("policy,suite,entry,seed,success\nbaseline,rough_top,rough,4,0\n")
+    assert where_failed.main(["--policy", "baseline", "--episodes", str(table)]) == 2
+    assert "give --csv-policy and --suite" in capsys.readouterr().err
