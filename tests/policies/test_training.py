@@ -332,7 +332,9 @@ def test_critic_slope_reads_a_td3_runs_checkpoints_and_replay_buffer(tmp_path, c
 def test_bench_td3_learner_times_gradient_steps_and_refuses_zero_threads_or_width(capsys):
     from flipperctl.tools import bench_td3_learner
 
-    ms = bench_td3_learner.time_gradient_steps(threads=1, steps=2, repeats=2, obs_dim=8, act_dim=2, width=16)
+    ms = bench_td3_learner.time_gradient_steps(threads=1, steps=2, repeats=2, obs_dim=8, act_dim=2, width=16, batch=32)
+    # The defaults are the shipped TD3's, read from its files rather than written here.
+    assert bench_td3_learner.shipped_sizes() == {"obs_dim": 224, "act_dim": 5, "width": 256, "batch": 256}
     assert len(ms) == 2 and all(m > 0 for m in ms)
     assert bench_td3_learner.main(["--threads", "0"]) == 2
     assert "must be >= 1" in capsys.readouterr().err
