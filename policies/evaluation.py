@@ -32,7 +32,7 @@ Policy = Callable[[np.ndarray], np.ndarray]
 RESIDUAL_SATURATED = 0.9  # |network output| above this counts as pinned at the residual's bound
 TANH_FLAT = 0.01  # tanh's gradient below this (|pre-tanh| > 3): too flat for the actor's gradient to move the output
 SUITE_DIR = Path(__file__).resolve().parent / "suites"
-END_WINDOW = 20  # control steps (1 s at 20 Hz) over which the belly's load at the end is averaged
+END_WINDOW = 20  # control steps (1 s at 20 Hz) over which the terrain's push on the body is averaged at the end
 
 
 def run_episode(env, policy: Policy, seed: int, options: dict | None = None, max_steps: int | None = None, trace: bool = False) -> dict:
@@ -222,19 +222,32 @@ def suite_seeds(suite: dict, k: int, episodes: int | None = None, seed: int | No
 
 def evaluate(policy_spec: str, suite: dict, episodes: int | None = None, seed: int | None = None, workers: int = 1, video: set[int] | None = None, video_dir: str | Path = ".") -> dict:
     """Run a suite; returns {"suite", "policy", "episodes": [...], "summary": {...}}."""
-    video = video or set()
-    jobs = []
     idx = 0
+    episodes_by_entry: dict[str, list[tuple[int, int]]] = {}
     for k, entry in enumerate(suite["entry"]):
         entry_seeds = suite_seeds(suite, k, episodes, seed)
-        n = len(entry_seeds)
-        seeds = list(zip(range(idx, idx + n), entry_seeds))
-        idx += n
+        episodes_by_entry[entry["name"]] = list(zip(range(idx, idx + len(entry_seeds)), entry_seeds))
+        idx += len(entry_seeds)
+    records = run_episodes(policy_spec, suite, episodes_by_entry, workers, video, video_dir)
+    return {"suite": suite["name"], "policy": policy_spec, "episodes": records, "summary": summarize(records)}
+
+
+def run_episodes(policy_spec: str, suite: dict, episodes_by_entry: dict[str, list[tuple[int, int]]], workers: int = 1,
+                 video: set[int] | None = None, video_dir: str | Path = ".") -> list[dict]:
+    """The records of chosen episodes of a suite's entries (entry name -> [(episode index, seed)]),
+    sorted by episode index; ``video``: the indices to film."""
+    video = video or set()
+    entries = {e["name"]: e for e in suite["entry"]}
+    unknown = sorted(set(episodes_by_entry) - set(entries))
+    if unknown:
+        raise ValueError(f"suite {suite['name']!r} has no entry {', '.join(map(repr, unknown))}")
+    jobs = []
+    for name, seeds in episodes_by_entry.items():
         # Split entries into chunks so that workers share the load.
-        chunk = max(1, -(-n // max(1, workers)))
-        for j in range(0, n, chunk):
+        chunk = max(1, -(-len(seeds) // max(1, workers)))
+        for j in range(0, len(seeds), chunk):
             part = seeds[j : j + chunk]
-            jobs.append((policy_spec, entry, part, str(video_dir), {i for i, _ in part} & video))
+            jobs.append((policy_spec, entries[name], part, str(video_dir), {i for i, _ in part} & video))
     records: list[dict] = []
     if workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -244,7 +257,7 @@ def evaluate(policy_spec: str, suite: dict, episodes: int | None = None, seed: i
         for j in jobs:
             records.extend(_run_entry(j))
     records.sort(key=lambda r: r["episode"])
-    return {"suite": suite["name"], "policy": policy_spec, "episodes": records, "summary": summarize(records)}
+    return records
 
 
 def _stats(recs: list[dict]) -> dict:

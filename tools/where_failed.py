@@ -18,10 +18,9 @@ import argparse
 import csv
 import json
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from ..policies.evaluation import _run_entry, failures_by_obstacle, load_suite
+from ..policies.evaluation import failures_by_obstacle, load_suite, run_episodes
 
 
 def failed_episodes(path: Path, suite: str | None = None, csv_policy: str | None = None) -> tuple[str, list[tuple[str, int]]]:
@@ -41,26 +40,13 @@ def failed_episodes(path: Path, suite: str | None = None, csv_policy: str | None
 
 def rerun(policy: str, suite: dict, failed: list[tuple[str, int]], workers: int = 1) -> list[dict]:
     """Records of the (entry, seed) episodes of ``suite`` (a loaded suite), run again."""
-    entries = {e["name"]: e for e in suite["entry"]}
-    unknown = sorted({name for name, _ in failed} - set(entries))
-    if unknown:
-        raise ValueError(f"suite {suite['name']!r} has no entry {', '.join(map(repr, unknown))}")
-    jobs = []
-    for name, entry in entries.items():
-        seeds = [(i, seed) for i, (n, seed) in enumerate(failed) if n == name]
-        chunk = max(1, -(-len(seeds) // max(1, workers)))
-        jobs += [(policy, entry, seeds[j : j + chunk], ".", set()) for j in range(0, len(seeds), chunk)]
-    records: list[dict] = []
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for recs in pool.map(_run_entry, jobs):
-                records.extend(recs)
-    else:
-        for job in jobs:
-            records.extend(_run_entry(job))
+    by_entry: dict[str, list[tuple[int, int]]] = {}
+    for i, (name, seed) in enumerate(failed):
+        by_entry.setdefault(name, []).append((i, seed))
+    records = run_episodes(policy, suite, by_entry, workers)
     for r in records:
         r.pop("trace", None)
-    return sorted(records, key=lambda r: r["episode"])
+    return records
 
 
 def main(argv: list[str] | None = None) -> int:
