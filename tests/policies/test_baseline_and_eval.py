@@ -65,10 +65,15 @@ def test_a_failed_episode_says_which_obstacle_stopped_it_and_what_held_the_body(
     assert rec["stuck"] and not rec["success"] and rec["end_obstacle"] == "rough"
     assert rec["end_body_push"]["front"] > 1.0  # pushed back by more than its weight
     crossed = dict(rec, success=True, stuck=False, seed=5, entry="rough")
-    summary = summarize([dict(rec, entry="rough"), crossed])
-    assert summary["failures_by_obstacle"] == {"rough": {"failed": 1, "tipped": 0, "stuck": 1, "high_centred": 0, "front_face": 1}}
+    on_its_belly = dict(rec, seed=6, entry="rough", end_body_push={"belly": 0.9, "front": 0.0})
+    tipped = dict(rec, seed=7, entry="rough", stuck=False, tipped=True, end_obstacle="step_up", end_body_push={"belly": 0.0, "front": 0.0})
+    summary = summarize([dict(rec, entry="rough"), crossed, on_its_belly, tipped])
+    assert summary["failures_by_obstacle"] == {
+        "rough": {"failed": 2, "tipped": 0, "stuck": 2, "high_centred": 1, "front_face": 1},
+        "step_up": {"failed": 1, "tipped": 1, "stuck": 0, "high_centred": 0, "front_face": 0},
+    }
     table = markdown_table({"suite": "s", "policy": "baseline", "summary": summary})
-    assert "Failures by the obstacle they ended at: rough 1 (1 stuck, 1 front face)" in table
+    assert "Failures by the obstacle they ended at: rough 2 (2 stuck, 1 high centred, 1 front face); step_up 1 (1 tipped)" in table
 
 
 def test_suite_entries_of_one_terrain_need_distinct_names(tmp_path):
