@@ -297,10 +297,6 @@ class TrackedRobotSim:
         _, orn = p.getBasePositionAndOrientation(self.robot_id, physicsClientId=self.client)
         return np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
 
-    def body_contact_force(self) -> float:
-        """Total normal force on the body box (not belts or flippers) from the terrain, N."""
-        return self.body_contacts()[0]
-
     def body_contacts(self) -> tuple[float, np.ndarray]:
         """The terrain's push on the body box (not belts or flippers): the sum of its normal
         forces (N) and their resultant in the robot's frame (N; +z lifts the belly, -x pushes the

@@ -22,22 +22,19 @@ import numpy as np
 
 
 def shipped_sizes() -> dict:
-    """The shipped TD3's observation and action sizes, hidden width and batch (its policy.json and config.toml)."""
-    import json
-    import tomllib
+    """The shipped TD3's observation and action sizes, hidden width and batch (its export and config)."""
+    from ..policies.runtime import load_policy, policy_path
+    from ..policies.training import TrainConfig
 
-    from ..policies.runtime import policy_path
-
-    folder = policy_path("shipped-td3")
-    meta = json.loads((folder / "policy.json").read_text())
-    hyper = tomllib.loads((folder / "config.toml").read_text())["hyperparams"]
-    return {"obs_dim": int(meta["observation"]["size"]), "act_dim": len(meta["action"]["low"]),
+    policy = load_policy(policy_path("shipped-td3"))
+    hyper = TrainConfig.load(policy_path("shipped-td3") / "config.toml").hyperparams
+    return {"obs_dim": policy.obs_size, "act_dim": len(policy.action_low),
             "width": int(hyper["policy_kwargs"]["net_arch"][0]), "batch": int(hyper["batch_size"])}
 
 
-def time_gradient_steps(threads: int, steps: int, repeats: int = 3, obs_dim: int = 224, act_dim: int = 5,
-                        width: int = 256, batch: int = 256) -> list[float]:
-    """Milliseconds per gradient step, one figure per repeat."""
+def time_gradient_steps(threads: int, steps: int, *, obs_dim: int, act_dim: int, width: int, batch: int,
+                        repeats: int = 3) -> list[float]:
+    """Milliseconds per gradient step, one figure per repeat (main passes the shipped TD3's sizes)."""
     import torch
     from stable_baselines3 import TD3
     from stable_baselines3.common.logger import configure
