@@ -211,10 +211,16 @@ def train(
         raise ValueError("action_noise_correlation_steps needs action_noise_sigma")
     policy_kwargs = hp.pop("policy_kwargs", {})
     if config.mirror_augment:
-        from .mirror import MirroredReplayBuffer
+        from .mirror import MirroredNStepReplayBuffer, MirroredReplayBuffer
 
-        hp["replay_buffer_class"] = MirroredReplayBuffer
-        hp["replay_buffer_kwargs"] = {"builder": venv.get_attr("builder", indices=[0])[0]}
+        builder = venv.get_attr("builder", indices=[0])[0]
+        n_steps = int(hp.pop("n_steps", 1))  # SB3 ignores its own n_steps beside a custom buffer class
+        if n_steps > 1:
+            hp["replay_buffer_class"] = MirroredNStepReplayBuffer
+            hp["replay_buffer_kwargs"] = {"builder": builder, "n_steps": n_steps, "gamma": gamma}
+        else:
+            hp["replay_buffer_class"] = MirroredReplayBuffer
+            hp["replay_buffer_kwargs"] = {"builder": builder}
     if latest is not None:
         model = algo_cls.load(str(latest[0]), env=venv, device="cpu", tensorboard_log=str(out / "tb"))
         rb = out / "checkpoints" / f"replay_buffer_{latest[1]}_steps.pkl"

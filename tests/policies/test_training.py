@@ -370,6 +370,51 @@ def test_mirror_augment_stores_every_transition_and_its_mirror_image(tmp_path):
     assert np.all((speed > 0.3) & (speed <= 1)) and len(np.unique(speed)) <= 10
 
 
+def test_mirror_augment_with_n_step_returns_keeps_each_column_in_order(tmp_path):
+    import pickle
+
+    import numpy as np
+
+    from flipperctl.onboard import ActionMapping, ObservationBuilder
+    from flipperctl.policies.mirror import MirroredNStepReplayBuffer
+
+    path = tmp_path / "mirror_nstep.toml"
+    path.write_text(TINY.replace('reward = "dense"', 'reward = "dense"\nmirror_augment = true').replace("[hyperparams]", "[hyperparams]\nn_steps = 3"))
+    out = tmp_path / "run"
+    train(TrainConfig.load(path), out, seed=2, timesteps=500, progress_bar=False)
+    with open(out / "checkpoints" / "replay_buffer_500_steps.pkl", "rb") as f:  # (written by this test's run)
+        buf = pickle.load(f)
+    assert isinstance(buf, MirroredNStepReplayBuffer) and buf.n_steps == 3 and buf.gamma == 0.98
+    assert buf.n_envs == 2 and 495 <= buf.pos <= 500  # one row per step, the mirror image beside it
+    n, builder, mapping = buf.pos, ObservationBuilder(), ActionMapping()
+    np.testing.assert_array_equal(buf.observations[:n, 1], builder.mirror(buf.observations[:n, 0]))
+    np.testing.assert_array_equal(buf.next_observations[:n, 1], builder.mirror(buf.next_observations[:n, 0]))
+    np.testing.assert_array_equal(buf.actions[:n, 1], mapping.mirror(buf.actions[:n, 0]))
+    np.testing.assert_array_equal(buf.rewards[:n, 1], buf.rewards[:n, 0])
+    # Each column holds consecutive steps of one episode: a row's next observation is the next row's observation.
+    cont = ~buf.dones[: n - 1, 0].astype(bool)
+    np.testing.assert_array_equal(buf.next_observations[: n - 1, :][cont], buf.observations[1:n, :][cont])
+
+    # A sample's reward is the discounted sum over the next 3 rows of its own column, original or mirrored.
+    rows = np.arange(0, n - 3, 7)
+    np.random.seed(0)
+    s = buf._get_samples(rows)  # env=None: raw observations, so a sample names its column
+    seen = set()
+    for k, i in enumerate(rows):
+        col = int(np.flatnonzero((buf.observations[i] == s.observations[k].numpy()).all(axis=1))[0])
+        seen.add(col)
+        m = 3
+        for j in range(3):
+            if buf.dones[i + j, col] or buf.timeouts[i + j, col]:
+                m = j + 1
+                break
+        expected = sum(0.98**j * buf.rewards[i + j, col] for j in range(m))
+        assert float(s.rewards[k]) == pytest.approx(expected, rel=1e-5)
+        assert float(s.discounts[k]) == pytest.approx(0.98**m, rel=1e-6)
+        np.testing.assert_array_equal(s.next_observations[k].numpy(), buf.next_observations[i + m - 1, col])
+    assert seen == {0, 1}
+
+
 def test_mirror_augment_is_refused_for_a2c(tmp_path):
     path = tmp_path / "a2c.toml"
     path.write_text('algo = "a2c"\nmirror_augment = true\n')
