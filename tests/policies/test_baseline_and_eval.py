@@ -125,6 +125,17 @@ def test_larger_suites_extend_the_reported_ones_and_selection_seeds_are_used_now
             used = {s for k in range(len(other["entry"])) for s in suite_seeds(other, k)}
             assert not selection & used, f"select_150 shares seeds with {path.stem}"
     assert not selection & held_out
+    # nominal_mixed_600: nominal's mixed entry on seeds of its own, to measure the 200-episode figures' precision.
+    fresh = load_suite("nominal_mixed_600")
+    (entry,) = fresh["entry"]
+    ref = load_suite("nominal")["entry"][[e["name"] for e in load_suite("nominal")["entry"]].index("mixed")]
+    assert {key: entry[key] for key in ("terrain", "difficulty", "config")} == {key: ref[key] for key in ("terrain", "difficulty", "config")}
+    fresh_seeds = set(suite_seeds(fresh, 0))
+    assert len(fresh_seeds) == 600 and not fresh_seeds & held_out
+    for path in SUITE_DIR.glob("*.toml"):
+        if path.stem != "nominal_mixed_600":
+            other = load_suite(path.stem)
+            assert not fresh_seeds & {s for k in range(len(other["entry"])) for s in suite_seeds(other, k)}, f"nominal_mixed_600 shares seeds with {path.stem}"
 
 
 def test_success_interval_and_paired_outcomes():
