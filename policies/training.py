@@ -62,7 +62,8 @@ class TrainConfig:
     # TD3: weight of mean(u^2) added to the actor's loss, u its output before the tanh
     # (add_pre_tanh_penalty); 0 leaves SB3's loss as it is.
     pre_tanh_penalty: float = 0.0
-    # TD3: store every transition and its left-right mirror image (policies.mirror).
+    # TD3: store every transition and its left-right mirror image (policies.mirror);
+    # with hyperparams n_steps > 1, in SB3's n-step buffer (MirroredNStepReplayBuffer).
     mirror_augment: bool = False
     eval_every: int = 25_000
     eval_episodes: int = 10
