@@ -21,17 +21,21 @@ from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from ..onboard import ActionMapping, ObservationBuilder
 
 
+def _check_layout(buffer: ReplayBuffer, builder: ObservationBuilder) -> None:
+    """Refuse a buffer whose shapes are not the observation layout's and the flipper action's."""
+    if buffer.obs_shape != (builder.size,):
+        raise ValueError(f"observation shape {buffer.obs_shape} does not match the builder's layout ({builder.size} values)")
+    if buffer.action_dim != 5:
+        raise ValueError(f"mirroring needs the 5-value flipper action, got {buffer.action_dim} values")
+
+
 class MirroredReplayBuffer(ReplayBuffer):
     """A ReplayBuffer that stores every transition twice: as it happened and mirrored."""
 
     def __init__(self, *args, builder: ObservationBuilder, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        if self.obs_shape != (builder.size,):
-            raise ValueError(f"observation shape {self.obs_shape} does not match the builder's layout ({builder.size} values)")
-        if self.action_dim != 5:
-            raise ValueError(f"mirroring needs the 5-value flipper action, got {self.action_dim} values")
-        self.builder = builder
-        self.mapping = ActionMapping(builder.robot)
+        _check_layout(self, builder)
+        self.builder, self.mapping = builder, ActionMapping(builder.robot)
 
     def add(self, obs: np.ndarray, next_obs: np.ndarray, action: np.ndarray, reward: np.ndarray, done: np.ndarray, infos: list[dict]) -> None:
         super().add(obs, next_obs, action, reward, done, infos)
@@ -45,20 +49,15 @@ class MirroredNStepReplayBuffer(NStepReplayBuffer):
 
     def __init__(self, buffer_size: int, observation_space, action_space, device="auto", n_envs: int = 1, *, builder: ObservationBuilder, **kwargs) -> None:
         super().__init__(buffer_size, observation_space, action_space, device, n_envs=2 * n_envs, **kwargs)
-        if self.obs_shape != (builder.size,):
-            raise ValueError(f"observation shape {self.obs_shape} does not match the builder's layout ({builder.size} values)")
-        if self.action_dim != 5:
-            raise ValueError(f"mirroring needs the 5-value flipper action, got {self.action_dim} values")
-        self.builder = builder
-        self.mapping = ActionMapping(builder.robot)
+        _check_layout(self, builder)
+        self.builder, self.mapping = builder, ActionMapping(builder.robot)
 
     def add(self, obs: np.ndarray, next_obs: np.ndarray, action: np.ndarray, reward: np.ndarray, done: np.ndarray, infos: list[dict]) -> None:
-        both = np.concatenate
         super().add(
-            both([obs, self.builder.mirror(obs)]),
-            both([next_obs, self.builder.mirror(next_obs)]),
-            both([action, self.mapping.mirror(action)]),
-            both([reward, reward]),
-            both([done, done]),
+            np.concatenate([obs, self.builder.mirror(obs)]),
+            np.concatenate([next_obs, self.builder.mirror(next_obs)]),
+            np.concatenate([action, self.mapping.mirror(action)]),
+            np.concatenate([reward, reward]),
+            np.concatenate([done, done]),
             list(infos) + list(infos),
         )

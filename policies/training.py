@@ -105,6 +105,8 @@ class TrainConfig:
             raise ValueError(f"mirror_augment is for algo 'td3' (it fills a replay buffer); got algo {self.algo!r}")
         if self.n_envs < 1:
             raise ValueError(f"n_envs must be >= 1; got {self.n_envs}")
+        if self.algo == "td3" and int(self.hyperparams.get("n_steps", 1)) < 1:
+            raise ValueError(f"hyperparams n_steps (TD3's n-step returns) must be >= 1; got {self.hyperparams['n_steps']}")
         weights = RewardConfig(preset=self.reward, weights=dict(self.reward_weights)).resolved()  # names the bad term
         residual_terms = sorted(set(weights) & set(RESIDUAL_TERMS))
         if residual_terms and self.residual_scale <= 0:

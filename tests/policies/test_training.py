@@ -420,3 +420,6 @@ def test_mirror_augment_is_refused_for_a2c(tmp_path):
     path.write_text('algo = "a2c"\nmirror_augment = true\n')
     with pytest.raises(ValueError, match="mirror_augment is for algo 'td3'"):
         TrainConfig.load(path)
+    path.write_text('algo = "td3"\nmirror_augment = true\n[hyperparams]\nn_steps = 0\n')
+    with pytest.raises(ValueError, match="n_steps .* must be >= 1; got 0"):
+        TrainConfig.load(path)
