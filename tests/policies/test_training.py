@@ -398,10 +398,11 @@ def test_mirror_augment_with_n_step_returns_keeps_each_column_in_order(tmp_path)
     # A sample's reward is the discounted sum over the next 3 rows of its own column, original or mirrored.
     rows = np.arange(0, n - 3, 7)
     np.random.seed(0)
-    s = buf._get_samples(rows)  # env=None: raw observations, so a sample names its column
+    s = buf._get_samples(rows)  # env=None: raw observations, so a sample's observation and action name its column
     seen = set()
     for k, i in enumerate(rows):
-        col = int(np.flatnonzero((buf.observations[i] == s.observations[k].numpy()).all(axis=1))[0])
+        same = (buf.observations[i] == s.observations[k].numpy()).all(axis=1) & (buf.actions[i] == s.actions[k].numpy()).all(axis=1)
+        (col,) = np.flatnonzero(same)
         seen.add(col)
         m = 3
         for j in range(3):
