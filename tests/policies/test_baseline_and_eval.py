@@ -109,33 +109,33 @@ def test_headroom_counts_episodes_an_offset_of_the_baseline_wins_back(tmp_path):
 def test_larger_suites_extend_the_reported_ones_and_selection_seeds_are_used_nowhere_else():
     from flipperctl.policies.evaluation import SUITE_DIR, suite_seeds
 
+    def entry_keys(entry: dict) -> dict:
+        return {key: entry[key] for key in ("terrain", "difficulty", "config")}
+
+    def used_seeds(suite: dict) -> set[int]:
+        return {s for k in range(len(suite["entry"])) for s in suite_seeds(suite, k)}
+
     for large, small in (("nominal_mixed_200", "nominal"), ("hard_mixed_200", "hard")):
         big, ref = load_suite(large), load_suite(small)
         (entry,) = big["entry"]
         k = [e["name"] for e in ref["entry"]].index("mixed")
-        assert {key: entry[key] for key in ("terrain", "difficulty", "config")} == {key: ref["entry"][k][key] for key in ("terrain", "difficulty", "config")}
+        assert entry_keys(entry) == entry_keys(ref["entry"][k])
         seeds = suite_seeds(big, 0)
         assert len(seeds) == 200 and seeds[:40] == suite_seeds(ref, k), f"{large} must repeat {small}'s 40 mixed episodes first"
-    selection = set(suite_seeds(load_suite("select_150"), 0)) | set(suite_seeds(load_suite("select_150"), 1))
-    assert len(selection) == 300
+    # nominal_mixed_600: nominal's mixed entry on seeds of its own, to measure the 200-episode figures' precision.
+    fresh, nominal = load_suite("nominal_mixed_600"), load_suite("nominal")
+    (entry,) = fresh["entry"]
+    assert entry_keys(entry) == entry_keys(nominal["entry"][[e["name"] for e in nominal["entry"]].index("mixed")])
+    own = {"select_150": used_seeds(load_suite("select_150")), "nominal_mixed_600": used_seeds(fresh)}
+    assert len(own["select_150"]) == 300 and len(own["nominal_mixed_600"]) == 600
     held_out = set(range(10000, 10030))  # training's periodic evaluation (eval_seed, eval_episodes in the configs)
     for path in SUITE_DIR.glob("*.toml"):
-        if path.stem != "select_150":
-            other = load_suite(path.stem)
-            used = {s for k in range(len(other["entry"])) for s in suite_seeds(other, k)}
-            assert not selection & used, f"select_150 shares seeds with {path.stem}"
-    assert not selection & held_out
-    # nominal_mixed_600: nominal's mixed entry on seeds of its own, to measure the 200-episode figures' precision.
-    fresh = load_suite("nominal_mixed_600")
-    (entry,) = fresh["entry"]
-    ref = load_suite("nominal")["entry"][[e["name"] for e in load_suite("nominal")["entry"]].index("mixed")]
-    assert {key: entry[key] for key in ("terrain", "difficulty", "config")} == {key: ref[key] for key in ("terrain", "difficulty", "config")}
-    fresh_seeds = set(suite_seeds(fresh, 0))
-    assert len(fresh_seeds) == 600 and not fresh_seeds & held_out
-    for path in SUITE_DIR.glob("*.toml"):
-        if path.stem != "nominal_mixed_600":
-            other = load_suite(path.stem)
-            assert not fresh_seeds & {s for k in range(len(other["entry"])) for s in suite_seeds(other, k)}, f"nominal_mixed_600 shares seeds with {path.stem}"
+        other = used_seeds(load_suite(path.stem))
+        for name, seeds in own.items():
+            if path.stem != name:
+                assert not seeds & other, f"{name} shares seeds with {path.stem}"
+    for name, seeds in own.items():
+        assert not seeds & held_out, f"{name} shares seeds with the held-out evaluation"
 
 
 def test_success_interval_and_paired_outcomes():
