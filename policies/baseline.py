@@ -12,6 +12,10 @@ operator:
 - a drop ahead or nose down: front flippers down to catch the robot, rear
   flippers up so they do not lift the tail;
 - full torque when the terrain is not flat, softer on flat ground.
+
+``stairs_up_ahead`` tells a flight of stairs up from the other obstacles in the
+same heightmap; residual policies use it to hand a flight back to these rules
+(policies.residual, GATES).
 """
 
 from __future__ import annotations
@@ -21,6 +25,12 @@ import math
 import numpy as np
 
 from ..onboard import ActionMapping, HeightmapSpec, ObservationBuilder
+
+# A stair edge: a rise of more than this between two neighbouring heightmap rows.  Above the
+# 0.079 m that the steepest ramp of the courses (38.5 deg) rises per 0.1 m row, below the lowest stair rise
+# (0.09 m); sim/terrain.py, times the terrain randomisation's scale of 0.9-1.1.
+STAIR_EDGE = 0.08  # m
+STEEPEST_RAMP = math.radians(35.0 * 1.1)
 
 
 class BaselineController:
@@ -43,12 +53,29 @@ class BaselineController:
         self._under = (self._x >= -0.35) & (self._x <= 0.35)
         self._ahead = (self._x > 0.35) & (self._x <= 0.75)
         self._shape = spec.shape
+        self._row_spacing = spec.resolution
+
+    def _profile(self, obs: np.ndarray) -> np.ndarray:
+        """Terrain height along the heading, one value per heightmap row (rear to front)."""
+        hm = obs[self.builder.slices["heightmap"]].reshape(self._shape)[:, self._cols]
+        return np.median(hm, axis=1)
+
+    def stairs_up_ahead(self, obs: np.ndarray) -> bool:
+        """A flight of stairs up under or ahead of the robot: two or more stair edges up along
+        the heading and no drop of as much.  A single step shows one edge, rough ground
+        drops as often as it rises, a ramp rises less than an edge per row."""
+        if self._row_spacing * math.tan(STEEPEST_RAMP) >= STAIR_EDGE:
+            raise ValueError(
+                f"heightmap rows {self._row_spacing} m apart: a {math.degrees(STEEPEST_RAMP):.0f} deg ramp rises a stair edge "
+                f"({STAIR_EDGE} m) per row, so stairs cannot be told from ramps"
+            )
+        steps = np.diff(self._profile(np.asarray(obs)))
+        return bool(np.count_nonzero(steps > STAIR_EDGE) >= 2 and not np.any(steps < -STAIR_EDGE))
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         s = self.builder.slices
         pitch = float(obs[s["roll_pitch"]][1])  # > 0 is nose down (ZYX Euler angles)
-        hm = obs[s["heightmap"]].reshape(self._shape)[:, self._cols]
-        profile = np.median(hm, axis=1)  # height along the heading
+        profile = self._profile(obs)  # height along the heading
         ground = float(np.median(profile[self._under]))
         # Heights ahead relative to the line the body already climbs (or descends):
         # on a flight of stairs the robot aligned with the slope sees no edge.

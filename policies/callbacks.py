@@ -63,9 +63,10 @@ class HeldOutEvalCallback(BaseCallback):
     """Every ``every`` steps: ``episodes`` deterministic episodes on seeds
     ``seed .. seed + episodes - 1`` (never used in training); logs success rate."""
 
-    def __init__(self, env_id: str, env_kwargs: dict, every: int, episodes: int, seed: int, path: Path, residual_scale: float = 0.0) -> None:
+    def __init__(self, env_id: str, env_kwargs: dict, every: int, episodes: int, seed: int, path: Path, residual_scale: float = 0.0, residual_gate: str | None = None) -> None:
         super().__init__()
         self.residual_scale = residual_scale
+        self.residual_gate = residual_gate
         self.env_id = env_id
         self.env_kwargs = env_kwargs
         self.every = every
@@ -91,12 +92,13 @@ class HeldOutEvalCallback(BaseCallback):
     def evaluate(self) -> dict:
         act = sb3_policy_fn(self.model, self.model.get_vec_normalize_env())
         if self.residual_scale > 0:
+            from .gates import gated_correction
             from .residual import BaselineController, combine
 
             u = self._env.unwrapped
             base = BaselineController(u.builder, u.mapping)
             net = act
-            act = lambda obs: combine(base(obs), net(obs), self.residual_scale)  # noqa: E731
+            act = lambda obs: combine(base(obs), gated_correction(self.residual_gate, base, obs, net(obs)), self.residual_scale)  # noqa: E731
         t0 = time.time()
         eps = [run_episode(self._env, act, self.seed + i) for i in range(self.episodes)]
         rec = {

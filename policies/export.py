@@ -114,6 +114,8 @@ def export_model(
         }
     meta["training"] = run
     meta["residual_scale"] = float(run.get("config", {}).get("residual_scale", 0.0) or 0.0)
+    if run.get("config", {}).get("residual_gate"):
+        meta["residual_gate"] = run["config"]["residual_gate"]
     if mirror_average:
         meta["mirror_average"] = True
     return _write_export(out_dir, tensors, meta)
@@ -122,6 +124,21 @@ def export_model(
 def export_mirror_averaged(policy_dir: str | Path, out_dir: str | Path) -> Path:
     """Copy an exported policy with mirror averaging switched on (policies.runtime): the same
     weights, acting left-right symmetrically.  The source is validated by the loader first."""
+    return _copy_with(policy_dir, out_dir, "mirror_average", True)
+
+
+def export_gated(policy_dir: str | Path, out_dir: str | Path, gate: str) -> Path:
+    """Copy an exported residual policy with a residual gate (policies.gates): the same weights,
+    with the correction shut off where the gate says the baseline acts alone."""
+    from .gates import check_gate
+
+    check_gate(gate)
+    return _copy_with(policy_dir, out_dir, "residual_gate", gate)
+
+
+def _copy_with(policy_dir: str | Path, out_dir: str | Path, key: str, value) -> Path:
+    """Copy an exported policy with one metadata setting added (``KEY_of`` names the source).
+    The source and the copy are validated by the loader; a setting already there is refused."""
     import shutil
 
     from .runtime import _resolve, load_policy
@@ -129,21 +146,26 @@ def export_mirror_averaged(policy_dir: str | Path, out_dir: str | Path) -> Path:
     load_policy(policy_dir)
     wpath, mpath = _resolve(policy_dir)
     meta = json.loads(mpath.read_text())
-    if meta.get("mirror_average"):
-        raise ValueError(f"{mpath} is mirror-averaged already")
-    meta["mirror_average"] = True
-    meta["mirror_average_of"] = str(policy_dir)
+    if meta.get(key):
+        raise ValueError(f"{mpath} has {key} {meta[key]!r} already")
+    meta[key] = value
+    meta[f"{key}_of"] = str(policy_dir)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(wpath, out / WEIGHTS_NAME)
     (out / META_NAME).write_text(json.dumps(meta, indent=1))
+    try:
+        load_policy(out)
+    except Exception:
+        shutil.rmtree(out)
+        raise
     return out
 
 
 # Metadata that belongs to one network; an ensemble keeps it per member.
 _MEMBER_KEYS = ("network", "observation_normalization", "mirror_average", "mirror_average_of", "training")
 # Metadata the members must share: what the network reads, what it drives, how it is applied.
-_SHARED_KEYS = ("format", "format_version", "robot_name", "robot_description_hash", "algo", "control_hz", "observation", "action", "residual_scale")
+_SHARED_KEYS = ("format", "format_version", "robot_name", "robot_description_hash", "algo", "control_hz", "observation", "action", "residual_scale", "residual_gate")
 
 
 def export_ensemble(policy_dirs: list[str | Path], out_dir: str | Path) -> Path:

@@ -162,10 +162,18 @@ class ExportedPolicy:
         self.residual_scale = float(meta.get("residual_scale", 0.0))
         self._builder, self._mapping = self.observation_builder(), self.action_mapping()
         self._baseline = None
+        self.residual_gate = meta.get("residual_gate")
         if self.residual_scale > 0:
             from .baseline import BaselineController
+            from .gates import check_gate
 
+            try:
+                check_gate(self.residual_gate)
+            except ValueError as e:
+                raise PolicyLoadError(f"the metadata's residual_gate: {e}") from None
             self._baseline = BaselineController(self._builder, self._mapping, self.control_hz)
+        elif self.residual_gate is not None:
+            raise PolicyLoadError("the metadata names a residual_gate for a policy that is not a residual (residual_scale 0)")
 
     @property
     def mirror_average(self) -> bool:
@@ -173,11 +181,15 @@ class ExportedPolicy:
         return all(n.mirror_average for n in self.networks)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        out = self.network(obs)
-        if self._baseline is not None:
-            base = self._baseline(np.asarray(obs, dtype=np.float32).reshape(-1))
-            out = np.clip(base + self.residual_scale * out, self.action_low, self.action_high).astype(np.float32)
-        return out
+        if self._baseline is None:
+            return self.network(obs)
+        from .gates import gate_open
+
+        flat = np.asarray(obs, dtype=np.float32).reshape(-1)
+        base = self._baseline(flat)
+        if not gate_open(self.residual_gate, self._baseline, flat):
+            return np.clip(base, self.action_low, self.action_high).astype(np.float32)
+        return np.clip(base + self.residual_scale * self.network(obs), self.action_low, self.action_high).astype(np.float32)
 
     def network(self, obs: np.ndarray) -> np.ndarray:
         """The exported network alone (for a residual policy: the correction), mirror-averaged

@@ -30,6 +30,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from .gates import check_gate
 from .rewards import RESIDUAL_TERMS, RewardConfig, RewardWrapper
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
@@ -54,6 +55,8 @@ class TrainConfig:
     train_env_kwargs: dict[str, Any] = field(default_factory=dict)
     # Learn a correction of the baseline controller (policies.residual); 0 learns from scratch.
     residual_scale: float = 0.0
+    # Where the baseline acts alone (policies.gates; e.g. "stairs_up"); None: the correction acts everywhere.
+    residual_gate: str | None = None
     # Zero the policy's output layer at the start, so a residual policy begins as
     # exactly the baseline controller and exploration noise is the only deviation.
     zero_init_output: bool = False
@@ -107,6 +110,9 @@ class TrainConfig:
             raise ValueError(f"n_envs must be >= 1; got {self.n_envs}")
         if self.algo == "td3" and int(self.hyperparams.get("n_steps", 1)) < 1:
             raise ValueError(f"hyperparams n_steps (TD3's n-step returns) must be >= 1; got {self.hyperparams['n_steps']}")
+        check_gate(self.residual_gate)
+        if self.residual_gate is not None and self.residual_scale <= 0:
+            raise ValueError(f"residual_gate {self.residual_gate!r} needs a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
         weights = RewardConfig(preset=self.reward, weights=dict(self.reward_weights)).resolved()  # names the bad term
         residual_terms = sorted(set(weights) & set(RESIDUAL_TERMS))
         if residual_terms and self.residual_scale <= 0:
@@ -121,7 +127,7 @@ def _schedule(value: Any) -> Any:
     return value
 
 
-def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwargs: dict, monitor_dir: str | None = None, residual_scale: float = 0.0):
+def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwargs: dict, monitor_dir: str | None = None, residual_scale: float = 0.0, residual_gate: str | None = None):
     """A picklable factory for one training environment."""
 
     def _init() -> gym.Env:
@@ -132,7 +138,7 @@ def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwa
         if residual_scale > 0:
             from .residual import ResidualActionWrapper
 
-            env = ResidualActionWrapper(env, residual_scale)
+            env = ResidualActionWrapper(env, residual_scale, residual_gate)
         env = RewardWrapper(env, reward)
         env = Monitor(env, filename=None if monitor_dir is None else os.path.join(monitor_dir, str(rank)), info_keywords=("is_success",))
         env.reset(seed=seed + rank)
@@ -193,7 +199,7 @@ def train(
 
     set_random_seed(seed)
     train_kwargs = {**config.env_kwargs, **config.train_env_kwargs}
-    fns = [make_env_fn(env_id, seed * 1000, i, reward_cfg, train_kwargs, residual_scale=config.residual_scale) for i in range(config.n_envs)]
+    fns = [make_env_fn(env_id, seed * 1000, i, reward_cfg, train_kwargs, residual_scale=config.residual_scale, residual_gate=config.residual_gate) for i in range(config.n_envs)]
     venv = SubprocVecEnv(fns, start_method="spawn") if config.vec_env == "subproc" and config.n_envs > 1 else DummyVecEnv(fns)
     latest = _latest_checkpoint(out) if resume else None
     if resume and latest is None:
@@ -257,7 +263,7 @@ def train(
 
     callbacks = [
         VecCheckpointCallback(config.checkpoint_every, out / "checkpoints", save_replay_buffer=config.algo == "td3"),
-        HeldOutEvalCallback(env_id, config.env_kwargs, config.eval_every, config.eval_episodes, config.eval_seed, out / "evaluations.json", config.residual_scale),
+        HeldOutEvalCallback(env_id, config.env_kwargs, config.eval_every, config.eval_episodes, config.eval_seed, out / "evaluations.json", config.residual_scale, config.residual_gate),
         RewardTermLogger(),
     ]
     if config.actor_warmup_steps:

@@ -105,27 +105,33 @@ def _add_export(sub) -> None:
     p.add_argument("--vecnormalize", default=None, help="the run's VecNormalize statistics (with --model)")
     p.add_argument("--policy", default=None, help="an exported policy folder or 'shipped-td3' / 'shipped-a2c' / 'shipped-td3-ensemble' (with --mirror-average: re-export it)")
     p.add_argument("--mirror-average", action="store_true", help="the exported policy averages its action with its mirrored action on the mirrored observation (left-right symmetric)")
+    p.add_argument("--residual-gate", default=None, metavar="GATE", help="with --policy: re-export a residual policy with its correction shut off where GATE says (stairs_up: on a flight of stairs up)")
     p.add_argument("--ensemble", nargs="+", default=None, metavar="POLICY", help="exported policy folders (or shipped names) whose network outputs the exported policy averages")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=_export)
 
 
 def _export(args) -> int:
-    from ..policies.export import export_ensemble, export_mirror_averaged, export_model
+    from ..policies.export import export_ensemble, export_gated, export_mirror_averaged, export_model
     from ..policies.runtime import policy_path
     from ..policies.training import checkpoint_files, checkpoint_steps
 
     if args.ensemble:
-        if args.run or args.model or args.policy or args.mirror_average:
-            raise SystemExit("error: --ensemble takes exported policies only (export each member first, mirror-averaged or not)")
+        if args.run or args.model or args.policy or args.mirror_average or args.residual_gate:
+            raise SystemExit("error: --ensemble takes exported policies only (export each member first, mirror-averaged or not; gate the ensemble after)")
         out = export_ensemble([policy_path(p) for p in args.ensemble], args.out)  # (a refusal is a ValueError: exit 2)
         print(f"exported an ensemble of {len(args.ensemble)} to {out}")
         return 0
     if args.policy:
-        if args.run or args.model or not args.mirror_average:
-            raise SystemExit("error: --policy re-exports an exported policy and goes with --mirror-average only")
-        print(f"exported to {export_mirror_averaged(policy_path(args.policy), args.out)}")
+        if args.run or args.model or args.mirror_average == bool(args.residual_gate):
+            raise SystemExit("error: --policy re-exports an exported policy and goes with one of --mirror-average or --residual-gate")
+        if args.mirror_average:
+            print(f"exported to {export_mirror_averaged(policy_path(args.policy), args.out)}")
+        else:
+            print(f"exported to {export_gated(policy_path(args.policy), args.out, args.residual_gate)}")
         return 0
+    if args.residual_gate:
+        raise SystemExit("error: --residual-gate goes with --policy (a training run's gate is in its config)")
     if args.run:
         run = Path(args.run)
         if args.checkpoint is None:

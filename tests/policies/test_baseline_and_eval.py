@@ -287,3 +287,37 @@ def test_where_failed_reruns_only_the_failed_episodes_and_counts_them_by_obstacl
     table.write_text("policy,suite,entry,seed,success\nbaseline,rough_top,rough,4,0\n")
     assert where_failed.main(["--policy", "baseline", "--episodes", str(table)]) == 2
     assert "give --csv-policy and --suite" in capsys.readouterr().err
+
+
+def test_stairs_detector_flags_flights_of_stairs_up_and_hardly_any_other_obstacle():
+    """BaselineController.stairs_up_ahead (the residual gate "stairs_up", policies.gates): on most
+    steps of a flight of stairs up, its approach included; on no more than 5% of the steps of the
+    obstacles it must not take for stairs, at their steepest (a 35 deg ramp, a 0.5 m step)."""
+    shares = {}
+    for family, difficulty in (("stairs_up", 0.0), ("stairs_up", 1.0), ("step_up", 1.0), ("ramp", 1.0), ("rough", 1.0), ("pallet", 1.0)):
+        env = FlipperEnv(terrain=family, difficulty=difficulty, randomize=False)
+        try:
+            baseline = BaselineController(env.builder, env.mapping)
+            obs, _ = env.reset(seed=0)
+            flagged, steps, done = 0, 0, False
+            while not done:
+                flagged += baseline.stairs_up_ahead(obs)
+                steps += 1
+                obs, _, terminated, truncated, _ = env.step(baseline(obs))
+                done = terminated or truncated
+        finally:
+            env.close()
+        shares[(family, difficulty)] = flagged / steps
+    assert shares[("stairs_up", 0.0)] > 0.6 and shares[("stairs_up", 1.0)] > 0.6, shares
+    assert all(share <= 0.05 for (family, _), share in shares.items() if family != "stairs_up"), shares
+
+
+def test_stairs_detector_refuses_heightmap_rows_too_far_apart_to_tell_stairs_from_ramps():
+    from flipperctl.onboard import ActionMapping, HeightmapSpec, ObservationBuilder
+    from flipperctl.robot import DEFAULT_ROBOT
+
+    mapping = ActionMapping(DEFAULT_ROBOT)
+    coarse = ObservationBuilder(DEFAULT_ROBOT, HeightmapSpec(length=2.0, resolution=0.25), mapping.size)
+    baseline = BaselineController(coarse, mapping)
+    with pytest.raises(ValueError, match="cannot be told from ramps"):
+        baseline.stairs_up_ahead(np.zeros(coarse.size, dtype=np.float32))

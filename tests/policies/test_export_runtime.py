@@ -161,6 +161,59 @@ def test_mirror_averaged_policy_is_left_right_symmetric_and_matches_stable_basel
     assert asymmetry > 1e-3  # the plain network is not symmetric: the check above means something
 
 
+def test_gated_residual_policy_acts_as_the_baseline_on_stairs_up_and_as_before_elsewhere(trained, tmp_path):
+    """`flipper export --policy P --residual-gate stairs_up`: the same weights, the correction shut off
+    where the baseline sees a flight of stairs up (policies.gates), the plain policy's action elsewhere;
+    a training run's gate (its config's residual_gate) is exported with it."""
+    from flipperctl.policies.baseline import BaselineController
+    from flipperctl.sim.env import FlipperEnv
+    from flipperctl.tools.cli import main
+
+    model, venv, root = trained["td3"]
+    (root / "res_run.json").write_text(json.dumps({"algo": "td3", "config": {"residual_scale": 0.5}}))
+    export_model(root / "td3.zip", tmp_path / "plain", root / "td3_vn.pkl", root / "res_run.json")
+    assert main(["export", "--policy", str(tmp_path / "plain"), "--residual-gate", "stairs_up", "--out", str(tmp_path / "gated")]) == 0
+    plain, gated = load_policy(tmp_path / "plain"), load_policy(tmp_path / "gated")
+    assert gated.residual_gate == "stairs_up" and plain.residual_gate is None
+
+    env = FlipperEnv(terrain="stairs_up", difficulty=0.5, randomize=False)
+    try:
+        baseline = BaselineController(env.builder, env.mapping)
+        obs, _ = env.reset(seed=0)
+        shut = opened = 0
+        for _ in range(250):
+            if baseline.stairs_up_ahead(obs):
+                np.testing.assert_array_equal(gated(obs), np.clip(baseline(obs), -1.0, 1.0))
+                shut += int(np.abs(plain(obs) - gated(obs)).max() > 1e-3)  # the correction it shuts off
+            else:
+                np.testing.assert_array_equal(gated(obs), plain(obs))
+                opened += 1
+            obs, _, terminated, truncated, _ = env.step(gated(obs))
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    assert shut > 20 and opened > 20  # both branches seen, and the plain policy differs where it shuts
+
+    # Refused: a second gate, an unknown gate, a gate on a plain (non-residual) policy, both re-exports at once.
+    assert main(["export", "--policy", str(tmp_path / "gated"), "--residual-gate", "stairs_up", "--out", str(tmp_path / "twice")]) == 2
+    assert main(["export", "--policy", str(tmp_path / "plain"), "--residual-gate", "ramps", "--out", str(tmp_path / "unknown")]) == 2
+    export_model(root / "td3.zip", tmp_path / "nonres", root / "td3_vn.pkl", root / "td3_run.json")
+    assert main(["export", "--policy", str(tmp_path / "nonres"), "--residual-gate", "stairs_up", "--out", str(tmp_path / "nonres_gated")]) == 2
+    with pytest.raises(SystemExit, match="one of --mirror-average or --residual-gate"):
+        main(["export", "--policy", str(tmp_path / "plain"), "--residual-gate", "stairs_up", "--mirror-average", "--out", str(tmp_path / "both")])
+    for refused in ("twice", "unknown", "nonres_gated", "both"):
+        assert not (tmp_path / refused).exists()
+    meta = json.loads((tmp_path / "gated" / "policy.json").read_text())
+    meta["residual_gate"] = "ramps"
+    (tmp_path / "gated" / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyLoadError, match="residual gate must be one of stairs_up"):
+        load_policy(tmp_path / "gated")
+
+    (root / "gate_run.json").write_text(json.dumps({"algo": "td3", "config": {"residual_scale": 0.5, "residual_gate": "stairs_up"}}))
+    assert load_policy(export_model(root / "td3.zip", tmp_path / "trained_gated", root / "td3_vn.pkl", root / "gate_run.json")).residual_gate == "stairs_up"
+
+
 def test_cli_export_of_a_checkpoint_keeps_the_runs_residual_scale(trained, tmp_path):
     """`flipper export` of a checkpoint, by --run --checkpoint or by --model inside a
     run's checkpoints/ folder, takes the run's run.json (a residual policy exported

@@ -424,3 +424,48 @@ def test_mirror_augment_is_refused_for_a2c(tmp_path):
     path.write_text('algo = "td3"\nmirror_augment = true\n[hyperparams]\nn_steps = 0\n')
     with pytest.raises(ValueError, match="n_steps .* must be >= 1; got 0"):
         TrainConfig.load(path)
+
+
+def test_a_gated_residual_environment_applies_the_baseline_alone_on_stairs_up():
+    """With residual_gate "stairs_up" the training environment drives the baseline's action where
+    the baseline sees a flight of stairs up, whatever the agent asks, and prices no correction there
+    (residual_size 0); elsewhere baseline + scale * action, as without a gate."""
+    import numpy as np
+
+    from flipperctl.policies.residual import ResidualActionWrapper, combine
+    from flipperctl.sim.env import FlipperEnv
+
+    env = FlipperEnv(terrain="stairs_up", difficulty=0.5, randomize=False)
+    applied = []
+    inner_step = env.step
+    env.step = lambda a: (applied.append(np.array(a)), inner_step(a))[1]
+    wrapped = ResidualActionWrapper(env, 0.4, "stairs_up")
+    try:
+        obs, _ = wrapped.reset(seed=0)
+        agent = np.full(5, 0.7, dtype=np.float32)
+        shut = opened = 0
+        for _ in range(200):
+            flagged = wrapped.baseline.stairs_up_ahead(obs)
+            base = wrapped.baseline(obs)
+            obs, _, terminated, truncated, info = wrapped.step(agent)
+            if flagged:
+                np.testing.assert_array_equal(applied[-1], combine(base, np.zeros(5), 0.4))
+                assert info["residual_size"] == 0.0
+                shut += 1
+            else:
+                np.testing.assert_array_equal(applied[-1], combine(base, agent, 0.4))
+                assert info["residual_size"] > 0.4
+                opened += 1
+            if terminated or truncated:
+                break
+    finally:
+        wrapped.close()
+    assert shut > 20 and opened > 20
+
+
+def test_config_refuses_an_unknown_gate_and_a_gate_without_a_residual():
+    with pytest.raises(ValueError, match="residual gate must be one of stairs_up"):
+        TrainConfig(algo="td3", residual_scale=0.4, residual_gate="ramps").validate()
+    with pytest.raises(ValueError, match="needs a residual policy"):
+        TrainConfig(algo="td3", residual_gate="stairs_up").validate()
+    TrainConfig(algo="td3", residual_scale=0.4, residual_gate="stairs_up").validate()
