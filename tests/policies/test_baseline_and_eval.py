@@ -312,6 +312,25 @@ def test_stairs_detector_flags_flights_of_stairs_up_and_hardly_any_other_obstacl
     assert all(share <= 0.05 for (family, _), share in shares.items() if family != "stairs_up"), shares
 
 
+def test_stair_edge_lies_between_the_steepest_ramp_and_the_lowest_stair_the_courses_build():
+    """The detector's threshold against the course generator and its randomisation (sim/), so that a
+    change of either that would let ramps pass for stairs, or stairs be missed, fails here."""
+    import math
+
+    from flipperctl.onboard import HeightmapSpec
+    from flipperctl.policies.baseline import STAIR_EDGE, STEEPEST_RAMP
+    from flipperctl.sim import terrain
+    from flipperctl.sim.config import DEFAULT_RANDOMIZATION
+
+    low, high = DEFAULT_RANDOMIZATION["terrain"]
+    rng = np.random.default_rng(0)
+    steepest = terrain.ramp(terrain.CourseBuilder(2.0), 1.0, rng, high)["angle_deg"]
+    lowest_rise = terrain.stairs_up(terrain.CourseBuilder(2.0), 0.0, rng, low)["rise"]
+    row = HeightmapSpec().resolution  # the default heightmap's row spacing
+    assert math.degrees(STEEPEST_RAMP) >= steepest - 1e-9
+    assert row * math.tan(math.radians(steepest)) < STAIR_EDGE < lowest_rise
+
+
 def test_stairs_detector_refuses_heightmap_rows_too_far_apart_to_tell_stairs_from_ramps():
     from flipperctl.onboard import ActionMapping, HeightmapSpec, ObservationBuilder
     from flipperctl.robot import DEFAULT_ROBOT
