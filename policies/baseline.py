@@ -63,14 +63,17 @@ class BaselineController:
     def stairs_up_ahead(self, obs: np.ndarray) -> bool:
         """A flight of stairs up under or ahead of the robot: two or more stair edges up along
         the heading and no drop of as much.  A single step shows one edge, rough ground
-        drops as often as it rises, a ramp rises less than an edge per row."""
+        drops as often as it rises, a ramp rises less than an edge per row.  Rises in
+        neighbouring rows are one edge: a tall step whose edge falls inside a row shows as two."""
         if self._row_spacing * math.tan(STEEPEST_RAMP) >= STAIR_EDGE:
             raise ValueError(
                 f"heightmap rows {self._row_spacing} m apart: a {math.degrees(STEEPEST_RAMP):.0f} deg ramp rises a stair edge "
                 f"({STAIR_EDGE} m) per row, so stairs cannot be told from ramps"
             )
         steps = np.diff(self._profile(np.asarray(obs)))
-        return bool(np.count_nonzero(steps > STAIR_EDGE) >= 2 and not np.any(steps < -STAIR_EDGE))
+        rises = steps > STAIR_EDGE
+        edges = int(rises[0]) + int(np.count_nonzero(rises[1:] & ~rises[:-1]))
+        return bool(edges >= 2 and not np.any(steps < -STAIR_EDGE))
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         s = self.builder.slices

@@ -331,6 +331,33 @@ def test_stair_edge_lies_between_the_steepest_ramp_and_the_lowest_stair_the_cour
     assert row * math.tan(math.radians(steepest)) < STAIR_EDGE < lowest_rise
 
 
+def test_stairs_detector_counts_rises_in_neighbouring_rows_as_one_edge():
+    """A tall step whose edge falls inside a heightmap row rises in two neighbouring rows: one edge,
+    not a flight (the shipped TD3 gated on it lost high steps it climbs ungated). Two rises with a
+    tread between them are a flight; a drop anywhere is not."""
+    from flipperctl.onboard import ActionMapping, HeightmapSpec, ObservationBuilder
+    from flipperctl.robot import DEFAULT_ROBOT
+
+    mapping = ActionMapping(DEFAULT_ROBOT)
+    builder = ObservationBuilder(DEFAULT_ROBOT, HeightmapSpec(), mapping.size)
+    baseline = BaselineController(builder, mapping)
+    rows = HeightmapSpec().shape[0]
+
+    def seen(heights: dict[int, float]) -> bool:
+        profile = np.zeros(rows)
+        for row, h in sorted(heights.items()):
+            profile[row:] = h  # from this row on, the ground is at h
+        obs = np.zeros(builder.size, dtype=np.float32)
+        obs[builder.slices["heightmap"]] = np.repeat(profile[:, None], HeightmapSpec().shape[1], axis=1).ravel()
+        return baseline.stairs_up_ahead(obs)
+
+    assert not seen({12: 0.22, 13: 0.44})  # a 0.44 m step, its edge inside row 12
+    assert seen({10: 0.15, 12: 0.30})  # two stair edges, a two-row tread between
+    assert seen({8: 0.15, 10: 0.30, 11: 0.45, 13: 0.60})  # a flight, one edge of it split
+    assert not seen({10: 0.15, 12: 0.30, 14: 0.20})  # rough: it drops too
+    assert not seen({row: 0.07 * (row - 5) for row in range(6, rows)})  # a 35 deg ramp
+
+
 def test_stairs_detector_refuses_heightmap_rows_too_far_apart_to_tell_stairs_from_ramps():
     from flipperctl.onboard import ActionMapping, HeightmapSpec, ObservationBuilder
     from flipperctl.robot import DEFAULT_ROBOT
