@@ -44,8 +44,9 @@ def run_episode(env, policy: Policy, seed: int, options: dict | None = None, max
     steps, last = 0, info
     push: deque[np.ndarray] = deque(maxlen=END_WINDOW)  # the terrain's push on the body box, last steps
     rows = []
-    # A residual policy: how far its network pulls off the baseline controller (|output| in [0, 1]).
-    residual = policy.network if getattr(policy, "residual_scale", 0.0) > 0 else None
+    # A residual policy: how far its network pulls off the baseline controller (|output| in [0, 1]),
+    # as applied (zero where a residual gate hands the robot to the baseline).
+    residual = policy.correction if getattr(policy, "residual_scale", 0.0) > 0 else None
     residual_abs: list[np.ndarray] = []
     pre_squash = getattr(policy, "pre_squash", None) if residual is not None else None
     residual_flat: list[np.ndarray] = []  # per output: is tanh's gradient below TANH_FLAT there

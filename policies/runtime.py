@@ -183,13 +183,17 @@ class ExportedPolicy:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         if self._baseline is None:
             return self.network(obs)
-        from .gates import gate_open
+        base = self._baseline(np.asarray(obs, dtype=np.float32).reshape(-1))
+        return np.clip(base + self.residual_scale * self.correction(obs), self.action_low, self.action_high).astype(np.float32)
 
-        flat = np.asarray(obs, dtype=np.float32).reshape(-1)
-        base = self._baseline(flat)
-        if not gate_open(self.residual_gate, self._baseline, flat):
-            return np.clip(base, self.action_low, self.action_high).astype(np.float32)
-        return np.clip(base + self.residual_scale * self.network(obs), self.action_low, self.action_high).astype(np.float32)
+    def correction(self, obs: np.ndarray) -> np.ndarray:
+        """A residual policy's correction as applied: the network's output where its gate is
+        open (everywhere without a gate), zeros where it is shut (policies.gates)."""
+        from .gates import gated_correction
+
+        if self._baseline is None:
+            raise ValueError("correction() is for a residual policy (residual_scale > 0)")
+        return gated_correction(self.residual_gate, self._baseline, np.asarray(obs, dtype=np.float32).reshape(-1), self.network(obs))
 
     def network(self, obs: np.ndarray) -> np.ndarray:
         """The exported network alone (for a residual policy: the correction), mirror-averaged

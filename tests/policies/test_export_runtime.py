@@ -184,9 +184,11 @@ def test_gated_residual_policy_acts_as_the_baseline_on_stairs_up_and_as_before_e
         for _ in range(250):
             if baseline.stairs_up_ahead(obs):
                 np.testing.assert_array_equal(gated(obs), np.clip(baseline(obs), -1.0, 1.0))
+                np.testing.assert_array_equal(gated.correction(obs), np.zeros(5))  # what evaluation reports
                 shut += int(np.abs(plain(obs) - gated(obs)).max() > 1e-3)  # the correction it shuts off
             else:
                 np.testing.assert_array_equal(gated(obs), plain(obs))
+                np.testing.assert_array_equal(gated.correction(obs), plain.network(obs))
                 opened += 1
             obs, _, terminated, truncated, _ = env.step(gated(obs))
             if terminated or truncated:
