@@ -70,9 +70,11 @@ def export_model(
     vecnormalize_path: str | Path | None = None,
     run_json: str | Path | None = None,
     mirror_average: bool = False,
+    residual_gate: str | None = None,
 ) -> Path:
     """Write ``policy.safetensors`` and ``policy.json`` into ``out_dir`` (``mirror_average``:
-    the runtime averages the network with its mirror image, policies.runtime)."""
+    the runtime averages the network with its mirror image, policies.runtime; ``residual_gate``:
+    a gate for a residual policy, policies.gates, else the run config's, if any)."""
     from stable_baselines3 import A2C, TD3
 
     model_path = Path(model_path)
@@ -114,8 +116,14 @@ def export_model(
         }
     meta["training"] = run
     meta["residual_scale"] = float(run.get("config", {}).get("residual_scale", 0.0) or 0.0)
-    if run.get("config", {}).get("residual_gate"):
-        meta["residual_gate"] = run["config"]["residual_gate"]
+    gate = residual_gate or run.get("config", {}).get("residual_gate")
+    if gate:
+        from .gates import check_gate
+
+        check_gate(gate)
+        if meta["residual_scale"] <= 0:
+            raise ValueError(f"residual gate {gate!r} for a policy that is not a residual (its run's residual_scale is 0)")
+        meta["residual_gate"] = gate
     if mirror_average:
         meta["mirror_average"] = True
     return _write_export(out_dir, tensors, meta)

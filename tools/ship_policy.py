@@ -89,6 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--evals", default=None, help="folder of report_policies results (NAME_SUITE.json) to ship with it")
     ap.add_argument("--eval-name", default=None, help="the policy's name in those results (default: --name)")
     ap.add_argument("--mirror-average", action="store_true", help="export it mirror-averaged (left-right symmetric; policies.runtime)")
+    ap.add_argument("--residual-gate", default=None, metavar="GATE", help="export a residual policy with this gate (policies.gates; stairs_up: the baseline alone on a flight of stairs up)")
     ap.add_argument("--note", default=None, help="a paragraph for the README (for example what changed since training)")
     args = ap.parse_args(argv)
     run = Path(args.run)
@@ -99,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     meta["shipped_checkpoint"] = step if step is not None else "final"
     meta["baseline_held_out_success"] = baseline_on_held_out(meta)
     (out / "training.json").write_text(json.dumps(meta, indent=1, default=str))
-    export_model(model, out, vn if vn and vn.exists() else None, out / "training.json", args.mirror_average)
+    export_model(model, out, vn if vn and vn.exists() else None, out / "training.json", args.mirror_average, args.residual_gate)
     shutil.copy(config_file(meta), out / "config.toml")
     shutil.copy(run / "evaluations.json", out / "evaluations.json")
     plot_learning_curve(run / "evaluations.json", out / "learning_curve.png", baseline_success=meta["baseline_held_out_success"],
@@ -110,12 +111,13 @@ def main(argv: list[str] | None = None) -> int:
             data = json.loads(f.read_text())
             shutil.copy(f, out / f"eval_{suite}.json")
             evals[suite] = data["summary"]
-    (out / "README.md").write_text(readme(args.name, meta, step, evals, args.note, args.checkpoint, args.mirror_average))
+    (out / "README.md").write_text(readme(args.name, meta, step, evals, args.note, args.checkpoint, args.mirror_average, args.residual_gate))
     print(f"shipped {model} as {out}")
     return 0
 
 
-def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | None = None, which: str = "best", mirror_average: bool = False) -> str:
+def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | None = None, which: str = "best", mirror_average: bool = False,
+           residual_gate: str | None = None) -> str:
     cmd = " ".join(meta.get("command") or [])
     how = {"best": "the one with the highest held-out success during training, seeds 10000+; the evaluation suites use 20000+",
            "final": "the run's final model"}.get(which, "the step count given with --checkpoint; the held-out seeds are 10000+, the evaluation suites 20000+")
@@ -137,11 +139,13 @@ def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | Non
         "```bash",
         cmd,
         f"python -m flipperctl.tools.ship_policy --run {meta.get('run_dir')} --name {name}" + ("" if which == "best" else f" --checkpoint {which}")
-        + (" --mirror-average" if mirror_average else ""),
+        + (" --mirror-average" if mirror_average else "") + (f" --residual-gate {residual_gate}" if residual_gate else ""),
         "```",
         "",
         *(["Exported mirror-averaged: the runtime averages the network's output with its mirrored output on the "
            "mirrored observation, so the policy acts left-right symmetrically (policies/runtime.py).", ""] if mirror_average else []),
+        *([f"Exported with the residual gate `{residual_gate}`: where it is shut the baseline controller acts alone, whatever "
+           "the network asks (policies/gates.py).", ""] if residual_gate else []),
         *([note, ""] if note else []),
         "Files: policy.safetensors + policy.json (the export the robot loads), config.toml (hyperparameters), "
         "training.json (command, config, versions, machine), evaluations.json and learning_curve.png (held-out "
