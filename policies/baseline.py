@@ -14,8 +14,8 @@ operator:
 - full torque when the terrain is not flat, softer on flat ground.
 
 ``stairs_up_ahead`` tells a flight of stairs up from the other obstacles in the
-same heightmap; residual policies use it to hand a flight back to these rules
-(policies.residual, GATES).
+same heightmap; a residual policy's gate uses it to hand a flight back to these
+rules (policies.gates).
 """
 
 from __future__ import annotations
@@ -27,8 +27,9 @@ import numpy as np
 from ..onboard import ActionMapping, HeightmapSpec, ObservationBuilder
 
 # A stair edge: a rise of more than this between two neighbouring heightmap rows.  Above the
-# 0.079 m that the steepest ramp of the courses (38.5 deg) rises per 0.1 m row, below the lowest stair rise
-# (0.09 m); sim/terrain.py, times the terrain randomisation's scale of 0.9-1.1.
+# 0.079 m that the steepest ramp of the courses (38.5 deg) rises per 0.1 m row, below their
+# lowest stair rise (0.09 m): sim/terrain.py times the terrain randomisation's scale, 0.9-1.1
+# (tests/policies/test_baseline_and_eval.py reads both from there).
 STAIR_EDGE = 0.08  # m
 STEEPEST_RAMP = math.radians(35.0 * 1.1)
 

@@ -103,7 +103,7 @@ def _add_export(sub) -> None:
     p.add_argument("--checkpoint", type=int, default=None, metavar="STEPS", help="with --run: export checkpoints/model_STEPS_steps.zip instead of the final model")
     p.add_argument("--model", default=None, help="a stable-baselines3 zip (instead of --run); a run.json beside it or one folder up is used")
     p.add_argument("--vecnormalize", default=None, help="the run's VecNormalize statistics (with --model)")
-    p.add_argument("--policy", default=None, help="an exported policy folder or 'shipped-td3' / 'shipped-a2c' / 'shipped-td3-ensemble' (with --mirror-average: re-export it)")
+    p.add_argument("--policy", default=None, help="an exported policy folder or 'shipped-td3' / 'shipped-a2c' / 'shipped-td3-ensemble' (with --mirror-average or --residual-gate: re-export it)")
     p.add_argument("--mirror-average", action="store_true", help="the exported policy averages its action with its mirrored action on the mirrored observation (left-right symmetric)")
     p.add_argument("--residual-gate", default=None, metavar="GATE", help="with --policy: re-export a residual policy with its correction shut off where GATE says (stairs_up: on a flight of stairs up)")
     p.add_argument("--ensemble", nargs="+", default=None, metavar="POLICY", help="exported policy folders (or shipped names) whose network outputs the exported policy averages")
