@@ -55,6 +55,8 @@ class BaselineController:
         self._ahead = (self._x > 0.35) & (self._x <= 0.75)
         self._shape = spec.shape
         self._row_spacing = spec.resolution
+        # Stairs are told from ramps only if the steepest ramp rises less than a stair edge per row.
+        self._stairs_readable = self._row_spacing * math.tan(STEEPEST_RAMP) < STAIR_EDGE
 
     def _profile(self, obs: np.ndarray) -> np.ndarray:
         """Terrain height along the heading, one value per heightmap row (rear to front)."""
@@ -66,7 +68,7 @@ class BaselineController:
         the heading and no drop of as much.  A single step shows one edge, rough ground
         drops as often as it rises, a ramp rises less than an edge per row.  Rises in
         neighbouring rows are one edge: a tall step whose edge falls inside a row shows as two."""
-        if self._row_spacing * math.tan(STEEPEST_RAMP) >= STAIR_EDGE:
+        if not self._stairs_readable:
             raise ValueError(
                 f"heightmap rows {self._row_spacing} m apart: a {math.degrees(STEEPEST_RAMP):.0f} deg ramp rises a stair edge "
                 f"({STAIR_EDGE} m) per row, so stairs cannot be told from ramps"

@@ -189,11 +189,13 @@ class ExportedPolicy:
     def correction(self, obs: np.ndarray) -> np.ndarray:
         """A residual policy's correction as applied: the network's output where its gate is
         open (everywhere without a gate), zeros where it is shut (policies.gates)."""
-        from .gates import gated_correction
+        from .gates import gate_open
 
         if self._baseline is None:
             raise ValueError("correction() is for a residual policy (residual_scale > 0)")
-        return gated_correction(self.residual_gate, self._baseline, np.asarray(obs, dtype=np.float32).reshape(-1), self.network(obs))
+        if not gate_open(self.residual_gate, self._baseline, np.asarray(obs, dtype=np.float32).reshape(-1)):
+            return np.zeros(len(self.action_low), dtype=np.float32)  # shut: the network need not run
+        return self.network(obs)
 
     def network(self, obs: np.ndarray) -> np.ndarray:
         """The exported network alone (for a residual policy: the correction), mirror-averaged

@@ -175,6 +175,8 @@ def test_gated_residual_policy_acts_as_the_baseline_on_stairs_up_and_as_before_e
     assert main(["export", "--policy", str(tmp_path / "plain"), "--residual-gate", "stairs_up", "--out", str(tmp_path / "gated")]) == 0
     plain, gated = load_policy(tmp_path / "plain"), load_policy(tmp_path / "gated")
     assert gated.residual_gate == "stairs_up" and plain.residual_gate is None
+    net_calls = []  # where the gate is shut the network is not run at all
+    gated.network = lambda obs, run=gated.network: net_calls.append(1) or run(obs)
 
     env = FlipperEnv(terrain="stairs_up", difficulty=0.5, randomize=False)
     try:
@@ -183,8 +185,10 @@ def test_gated_residual_policy_acts_as_the_baseline_on_stairs_up_and_as_before_e
         shut = opened = 0
         for _ in range(250):
             if baseline.stairs_up_ahead(obs):
+                calls = len(net_calls)
                 np.testing.assert_array_equal(gated(obs), np.clip(baseline(obs), -1.0, 1.0))
                 np.testing.assert_array_equal(gated.correction(obs), np.zeros(5))  # what evaluation reports
+                assert len(net_calls) == calls
                 shut += int(np.abs(plain(obs) - gated(obs)).max() > 1e-3)  # the correction it shuts off
             else:
                 np.testing.assert_array_equal(gated(obs), plain(obs))
