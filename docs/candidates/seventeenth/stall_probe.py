@@ -35,7 +35,7 @@ for seed in range(65000, 65000 + n):
         trace.append((info["x"], info["pitch"], shut))
         done = term or trunc
     xs = np.array([t[0] for t in trace])
-    best = int(np.argmax(xs > xs.max() - 0.05))  # the step where it last made 5 cm of progress
+    best = int(np.argmax(xs > xs.max() - 0.05))  # the first step within 5 cm of its furthest x: where progress ended
     x_best = float(xs.max())
     rec = dict(
         seed=seed,
