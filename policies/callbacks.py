@@ -63,8 +63,10 @@ class HeldOutEvalCallback(BaseCallback):
     """Every ``every`` steps: ``episodes`` deterministic episodes on seeds
     ``seed .. seed + episodes - 1`` (never used in training); logs success rate."""
 
-    def __init__(self, env_id: str, env_kwargs: dict, every: int, episodes: int, seed: int, path: Path, residual_scale: float = 0.0, residual_gate: str | None = None) -> None:
+    def __init__(self, env_id: str, env_kwargs: dict, every: int, episodes: int, seed: int, path: Path, residual_scale: float = 0.0, residual_gate: str | None = None,
+                 belly_push: bool = False) -> None:
         super().__init__()
+        self.belly_push = belly_push
         self.residual_scale = residual_scale
         self.residual_gate = residual_gate
         self.env_id = env_id
@@ -96,7 +98,7 @@ class HeldOutEvalCallback(BaseCallback):
             from .residual import BaselineController, combine
 
             u = self._env.unwrapped
-            base = BaselineController(u.builder, u.mapping)
+            base = BaselineController(u.builder, u.mapping, belly_push=self.belly_push)
             net = act
             act = lambda obs: combine(base(obs), gated_correction(self.residual_gate, base, obs, net(obs)), self.residual_scale)  # noqa: E731
         t0 = time.time()

@@ -129,12 +129,13 @@ def _end_push(env, push: deque) -> dict:
 
 # -- policies by name -----------------------------------------------------------
 def resolve_policy(spec: str, env) -> Policy:
-    """'baseline', 'shipped-td3', 'shipped-a2c', 'shipped-td3-ensemble' or a path to an exported policy."""
+    """'baseline', 'baseline-belly-push' (with its belly_push rule), 'shipped-td3', 'shipped-a2c',
+    'shipped-td3-ensemble' or a path to an exported policy."""
     u = env.unwrapped
-    if spec == "baseline":
+    if spec in ("baseline", "baseline-belly-push"):
         from .baseline import BaselineController
 
-        return BaselineController(u.builder, u.mapping, u.config.physics.control_hz)
+        return BaselineController(u.builder, u.mapping, u.config.physics.control_hz, belly_push=spec == "baseline-belly-push")
     from .runtime import load_policy, policy_path
 
     pol = load_policy(policy_path(spec), u.robot)

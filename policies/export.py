@@ -124,6 +124,8 @@ def export_model(
         if meta["residual_scale"] <= 0:
             raise ValueError(f"residual gate {gate!r} for a policy that is not a residual (its run's residual_scale is 0)")
         meta["residual_gate"] = gate
+    if run.get("config", {}).get("baseline_belly_push"):
+        meta["baseline_belly_push"] = True  # the baseline it was trained over (policies.baseline)
     if mirror_average:
         meta["mirror_average"] = True
     return _write_export(out_dir, tensors, meta)
@@ -142,6 +144,18 @@ def export_gated(policy_dir: str | Path, out_dir: str | Path, gate: str) -> Path
 
     check_gate(gate)
     return _copy_with(policy_dir, out_dir, "residual_gate", gate)
+
+
+def export_with_belly_push(policy_dir: str | Path, out_dir: str | Path) -> Path:
+    """Copy an exported residual policy so that the baseline under it has its belly_push rule
+    (policies.baseline): the same weights over a baseline that acts differently where the
+    terrain reaches the belly.  A policy trained over the plain baseline is a new candidate
+    with it, to be measured as one."""
+    from .runtime import load_policy
+
+    if load_policy(policy_dir).residual_scale <= 0:
+        raise ValueError(f"{policy_dir} is not a residual policy (residual_scale 0): it has no baseline under it")
+    return _copy_with(policy_dir, out_dir, "baseline_belly_push", True)
 
 
 def _copy_with(policy_dir: str | Path, out_dir: str | Path, key: str, value) -> Path:
@@ -173,7 +187,7 @@ def _copy_with(policy_dir: str | Path, out_dir: str | Path, key: str, value) -> 
 # Metadata that belongs to one network; an ensemble keeps it per member.
 _MEMBER_KEYS = ("network", "observation_normalization", "mirror_average", "mirror_average_of", "training")
 # Metadata the members must share: what the network reads, what it drives, how it is applied.
-_SHARED_KEYS = ("format", "format_version", "robot_name", "robot_description_hash", "algo", "control_hz", "observation", "action", "residual_scale", "residual_gate")
+_SHARED_KEYS = ("format", "format_version", "robot_name", "robot_description_hash", "algo", "control_hz", "observation", "action", "residual_scale", "residual_gate", "baseline_belly_push")
 
 
 def export_ensemble(policy_dirs: list[str | Path], out_dir: str | Path) -> Path:

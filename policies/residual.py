@@ -27,11 +27,11 @@ DEFAULT_SCALE = 0.4
 class ResidualActionWrapper(gym.Wrapper):
     """Adds the baseline's action to the agent's (scaled) action."""
 
-    def __init__(self, env: gym.Env, scale: float = DEFAULT_SCALE, gate: str | None = None) -> None:
+    def __init__(self, env: gym.Env, scale: float = DEFAULT_SCALE, gate: str | None = None, belly_push: bool = False) -> None:
         super().__init__(env)
         check_gate(gate)
         u = env.unwrapped
-        self.baseline = BaselineController(u.builder, u.mapping, u.config.physics.control_hz)
+        self.baseline = BaselineController(u.builder, u.mapping, u.config.physics.control_hz, belly_push=belly_push)
         self.scale = scale
         self.gate = gate
         self._obs = None

@@ -163,6 +163,11 @@ class ExportedPolicy:
         self._builder, self._mapping = self.observation_builder(), self.action_mapping()
         self._baseline = None
         self.residual_gate = meta.get("residual_gate")
+        belly_push = meta.get("baseline_belly_push", False)  # absent in exports made before the rule
+        if not isinstance(belly_push, bool):
+            raise PolicyLoadError(f"the metadata's baseline_belly_push must be true or false, got {belly_push!r}")
+        if belly_push and self.residual_scale <= 0:
+            raise PolicyLoadError("the metadata names baseline_belly_push for a policy that is not a residual (residual_scale 0)")
         if self.residual_scale > 0:
             from .baseline import BaselineController
             from .gates import check_gate
@@ -171,7 +176,7 @@ class ExportedPolicy:
                 check_gate(self.residual_gate)
             except ValueError as e:
                 raise PolicyLoadError(f"the metadata's residual_gate: {e}") from None
-            self._baseline = BaselineController(self._builder, self._mapping, self.control_hz)
+            self._baseline = BaselineController(self._builder, self._mapping, self.control_hz, belly_push=belly_push)
         elif self.residual_gate is not None:
             raise PolicyLoadError("the metadata names a residual_gate for a policy that is not a residual (residual_scale 0)")
 

@@ -57,6 +57,9 @@ class TrainConfig:
     residual_scale: float = 0.0
     # Where the baseline acts alone (policies.gates; e.g. "stairs_up"); None: the correction acts everywhere.
     residual_gate: str | None = None
+    # The baseline under a residual policy with its belly_push rule (policies.baseline); the export
+    # records it, so the runtime builds the same baseline.
+    baseline_belly_push: bool = False
     # Zero the policy's output layer at the start, so a residual policy begins as
     # exactly the baseline controller and exploration noise is the only deviation.
     zero_init_output: bool = False
@@ -113,6 +116,10 @@ class TrainConfig:
         check_gate(self.residual_gate)
         if self.residual_gate is not None and self.residual_scale <= 0:
             raise ValueError(f"residual_gate {self.residual_gate!r} needs a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
+        if not isinstance(self.baseline_belly_push, bool):
+            raise ValueError(f"baseline_belly_push must be true or false; got {self.baseline_belly_push!r}")
+        if self.baseline_belly_push and self.residual_scale <= 0:
+            raise ValueError(f"baseline_belly_push is for a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
         weights = RewardConfig(preset=self.reward, weights=dict(self.reward_weights)).resolved()  # names the bad term
         residual_terms = sorted(set(weights) & set(RESIDUAL_TERMS))
         if residual_terms and self.residual_scale <= 0:
@@ -127,7 +134,8 @@ def _schedule(value: Any) -> Any:
     return value
 
 
-def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwargs: dict, monitor_dir: str | None = None, residual_scale: float = 0.0, residual_gate: str | None = None):
+def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwargs: dict, monitor_dir: str | None = None, residual_scale: float = 0.0, residual_gate: str | None = None,
+                belly_push: bool = False):
     """A picklable factory for one training environment."""
 
     def _init() -> gym.Env:
@@ -138,7 +146,7 @@ def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwa
         if residual_scale > 0:
             from .residual import ResidualActionWrapper
 
-            env = ResidualActionWrapper(env, residual_scale, residual_gate)
+            env = ResidualActionWrapper(env, residual_scale, residual_gate, belly_push)
         env = RewardWrapper(env, reward)
         env = Monitor(env, filename=None if monitor_dir is None else os.path.join(monitor_dir, str(rank)), info_keywords=("is_success",))
         env.reset(seed=seed + rank)
@@ -199,7 +207,8 @@ def train(
 
     set_random_seed(seed)
     train_kwargs = {**config.env_kwargs, **config.train_env_kwargs}
-    fns = [make_env_fn(env_id, seed * 1000, i, reward_cfg, train_kwargs, residual_scale=config.residual_scale, residual_gate=config.residual_gate) for i in range(config.n_envs)]
+    fns = [make_env_fn(env_id, seed * 1000, i, reward_cfg, train_kwargs, residual_scale=config.residual_scale, residual_gate=config.residual_gate,
+                       belly_push=config.baseline_belly_push) for i in range(config.n_envs)]
     venv = SubprocVecEnv(fns, start_method="spawn") if config.vec_env == "subproc" and config.n_envs > 1 else DummyVecEnv(fns)
     latest = _latest_checkpoint(out) if resume else None
     if resume and latest is None:
@@ -263,7 +272,8 @@ def train(
 
     callbacks = [
         VecCheckpointCallback(config.checkpoint_every, out / "checkpoints", save_replay_buffer=config.algo == "td3"),
-        HeldOutEvalCallback(env_id, config.env_kwargs, config.eval_every, config.eval_episodes, config.eval_seed, out / "evaluations.json", config.residual_scale, config.residual_gate),
+        HeldOutEvalCallback(env_id, config.env_kwargs, config.eval_every, config.eval_episodes, config.eval_seed, out / "evaluations.json", config.residual_scale, config.residual_gate,
+                            config.baseline_belly_push),
         RewardTermLogger(),
     ]
     if config.actor_warmup_steps:

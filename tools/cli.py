@@ -79,7 +79,7 @@ def _train(args) -> int:
 
 def _add_eval(sub) -> None:
     p = sub.add_parser("eval", help="evaluate a policy (or the baseline) on a suite of terrains", description="Runs the episodes a suite file describes and writes per-episode records and a summary.")
-    p.add_argument("--policy", required=True, help="an exported policy folder, 'baseline', or 'shipped-td3' / 'shipped-a2c' / 'shipped-td3-ensemble'")
+    p.add_argument("--policy", required=True, help="an exported policy folder, 'baseline', 'baseline-belly-push', or 'shipped-td3' / 'shipped-a2c' / 'shipped-td3-ensemble'")
     p.add_argument("--suite", default="nominal", help="suite TOML file or a shipped suite name: nominal, hard, shifted (default: nominal)")
     p.add_argument("--episodes", type=int, default=None, help="episodes per suite entry (default: the suite's)")
     p.add_argument("--seed", type=int, default=None, help="first seed (default: the suite's held-out seeds)")
@@ -103,35 +103,38 @@ def _add_export(sub) -> None:
     p.add_argument("--checkpoint", type=int, default=None, metavar="STEPS", help="with --run: export checkpoints/model_STEPS_steps.zip instead of the final model")
     p.add_argument("--model", default=None, help="a stable-baselines3 zip (instead of --run); a run.json beside it or one folder up is used")
     p.add_argument("--vecnormalize", default=None, help="the run's VecNormalize statistics (with --model)")
-    p.add_argument("--policy", default=None, help="an exported policy folder or 'shipped-td3' / 'shipped-a2c' / 'shipped-td3-ensemble' (with --mirror-average or --residual-gate: re-export it)")
+    p.add_argument("--policy", default=None, help="an exported policy folder or 'shipped-td3' / 'shipped-a2c' / 'shipped-td3-ensemble' (with --mirror-average, --residual-gate or --belly-push: re-export it)")
     p.add_argument("--mirror-average", action="store_true", help="the exported policy averages its action with its mirrored action on the mirrored observation (left-right symmetric)")
     p.add_argument("--residual-gate", default=None, metavar="GATE", help="with --policy: re-export a residual policy with its correction shut off where GATE says (stairs_up: on a flight of stairs up)")
+    p.add_argument("--belly-push", action="store_true", help="with --policy: re-export a residual policy over the baseline with its belly_push rule (flippers push down where the terrain reaches the belly)")
     p.add_argument("--ensemble", nargs="+", default=None, metavar="POLICY", help="exported policy folders (or shipped names) whose network outputs the exported policy averages")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=_export)
 
 
 def _export(args) -> int:
-    from ..policies.export import export_ensemble, export_gated, export_mirror_averaged, export_model
+    from ..policies.export import export_ensemble, export_gated, export_mirror_averaged, export_model, export_with_belly_push
     from ..policies.runtime import policy_path
     from ..policies.training import checkpoint_files, checkpoint_steps
 
     if args.ensemble:
-        if args.run or args.model or args.policy or args.mirror_average or args.residual_gate:
+        if args.run or args.model or args.policy or args.mirror_average or args.residual_gate or args.belly_push:
             raise SystemExit("error: --ensemble takes exported policies only (export each member first, mirror-averaged or not; gate the ensemble after)")
         out = export_ensemble([policy_path(p) for p in args.ensemble], args.out)  # (a refusal is a ValueError: exit 2)
         print(f"exported an ensemble of {len(args.ensemble)} to {out}")
         return 0
     if args.policy:
-        if args.run or args.model or args.mirror_average == bool(args.residual_gate):
-            raise SystemExit("error: --policy re-exports an exported policy and goes with one of --mirror-average or --residual-gate")
+        if args.run or args.model or sum((args.mirror_average, bool(args.residual_gate), args.belly_push)) != 1:
+            raise SystemExit("error: --policy re-exports an exported policy and goes with one of --mirror-average, --residual-gate or --belly-push")
         if args.mirror_average:
             print(f"exported to {export_mirror_averaged(policy_path(args.policy), args.out)}")
+        elif args.belly_push:
+            print(f"exported to {export_with_belly_push(policy_path(args.policy), args.out)}")
         else:
             print(f"exported to {export_gated(policy_path(args.policy), args.out, args.residual_gate)}")
         return 0
-    if args.residual_gate:
-        raise SystemExit("error: --residual-gate goes with --policy (a training run's gate is in its config)")
+    if args.residual_gate or args.belly_push:
+        raise SystemExit("error: --residual-gate and --belly-push go with --policy (a training run's are in its config)")
     if args.run:
         run = Path(args.run)
         if args.checkpoint is None:
@@ -195,7 +198,7 @@ def _add_drive(sub) -> None:
     p = sub.add_parser("drive", help="drive one simulated episode with a policy or the baseline", description="One episode in the simulator; prints its record, optionally writes an mp4.")
     p.add_argument("--terrain", default="mixed", help="terrain family (default: mixed)")
     p.add_argument("--difficulty", type=float, default=0.5, help="difficulty in [0, 1] (default: 0.5)")
-    p.add_argument("--policy", default="baseline", help="'baseline', 'shipped-td3', 'shipped-a2c', 'shipped-td3-ensemble' or an exported policy folder")
+    p.add_argument("--policy", default="baseline", help="'baseline', 'baseline-belly-push', 'shipped-td3', 'shipped-a2c', 'shipped-td3-ensemble' or an exported policy folder")
     p.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
     p.add_argument("--video", default=None, help="write an mp4 of the episode here")
     p.set_defaults(func=_drive)

@@ -367,3 +367,72 @@ def test_stairs_detector_refuses_heightmap_rows_too_far_apart_to_tell_stairs_fro
     baseline = BaselineController(coarse, mapping)
     with pytest.raises(ValueError, match="cannot be told from ramps"):
         baseline.stairs_up_ahead(np.zeros(coarse.size, dtype=np.float32))
+
+
+def test_belly_push_rule_reads_the_terrain_at_the_belly_and_pushes_that_end_up():
+    """BaselineController(belly_push=True): where the terrain reaches the rear half of the belly the
+    rear flippers push down; where a block between the tracks meets the front of the belly, the
+    front ones. An edge across the course (a step) is not a block under the belly, and with the
+    nose down the rear flippers keep holding the tail up. Off by default: the plain rules act."""
+    from flipperctl.onboard import ActionMapping, HeightmapSpec, ObservationBuilder
+    from flipperctl.policies.baseline import BELLY_PUSH
+    from flipperctl.robot import DEFAULT_ROBOT
+
+    mapping = ActionMapping(DEFAULT_ROBOT)
+    spec = HeightmapSpec()
+    builder = ObservationBuilder(DEFAULT_ROBOT, spec, mapping.size)
+    plain, pushing = BaselineController(builder, mapping), BaselineController(builder, mapping, belly_push=True)
+    gx, gy = spec.cell_centres()
+    body, wheel = DEFAULT_ROBOT.body, DEFAULT_ROBOT.track.wheel_radius
+    belly = body.z_offset - 0.5 * body.height  # belly under the base frame (axle height): -0.05 m
+    ground = -wheel  # flat ground under the axles: 0.04 m of belly clearance
+    under_belly = np.abs(gy) <= 0.5 * body.width
+
+    def obs(cells: np.ndarray | None = None, height: float = 0.0, pitch_deg: float = 0.0) -> np.ndarray:
+        hm = np.full(spec.shape, ground)
+        if cells is not None:
+            hm[cells] = ground + height
+        o = np.zeros(builder.size, dtype=np.float32)
+        o[builder.slices["heightmap"]] = hm.ravel()
+        o[builder.slices["roll_pitch"]] = (0.0, np.radians(pitch_deg))
+        return o
+
+    rear_half = (gx < 0) & (gx >= -0.5 * body.length)
+    front_block = (gx > 0.5 * body.length - 0.1) & (gx <= 0.5 * body.length + 0.1)  # two rows at the front face
+    touching = belly - ground + 0.005  # 5 mm above the belly's plane
+    cases = {
+        "flat": (obs(), (False, False)),
+        "rear on a block": (obs(rear_half & under_belly, touching), (True, False)),
+        "rear, 3 cm clear": (obs(rear_half & under_belly, belly - ground - 0.03), (False, False)),
+        "rear, nose down 10 deg": (obs(rear_half & under_belly, touching + 0.05, pitch_deg=10.0), (False, False)),
+        "block between the tracks at the front": (obs(front_block & under_belly, touching), (False, True)),
+        "a step across the course at the front": (obs(front_block, touching), (False, False)),
+    }
+    for name, (o, expected) in cases.items():
+        assert pushing.belly_contact(o) == expected, name
+        np.testing.assert_array_equal(plain(o), BaselineController(builder, mapping)(o))  # off: as before
+        got, was = mapping.to_command(pushing(o)), mapping.to_command(plain(o))
+        rear, front = expected
+        for pair, pushed in ((slice(2, 4), rear), (slice(0, 2), front)):
+            if pushed:
+                np.testing.assert_allclose(got.targets[pair], -BELLY_PUSH, atol=1e-6, err_msg=name)
+                assert got.torque_limit == pytest.approx(DEFAULT_ROBOT.flipper.max_torque)
+            else:
+                np.testing.assert_allclose(got.targets[pair], was.targets[pair], atol=1e-6, err_msg=name)
+
+
+def test_belly_push_rule_drives_off_a_block_the_plain_baseline_high_centres_on():
+    # Rough ground, training randomisation, a seed no suite uses (66009; the probe in
+    # docs/candidates/eighteenth): the plain baseline stalls with the rear of its belly on the
+    # last blocks, nose up, tracks in the air; pushing the rear flippers down drives it off.
+    from flipperctl.policies.evaluation import make_eval_env
+
+    env = make_eval_env("rough", (0.3, 1.0))
+    try:
+        u = env.unwrapped
+        plain = run_episode(env, BaselineController(u.builder, u.mapping), 66009)
+        pushing = run_episode(env, BaselineController(u.builder, u.mapping, belly_push=True), 66009)
+    finally:
+        env.close()
+    assert plain["stuck"] and plain["end_obstacle"] == "rough" and plain["end_body_push"]["belly"] > 0.5
+    assert pushing["success"]

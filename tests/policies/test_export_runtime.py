@@ -206,7 +206,7 @@ def test_gated_residual_policy_acts_as_the_baseline_on_stairs_up_and_as_before_e
     assert main(["export", "--policy", str(tmp_path / "plain"), "--residual-gate", "ramps", "--out", str(tmp_path / "unknown")]) == 2
     export_model(root / "td3.zip", tmp_path / "nonres", root / "td3_vn.pkl", root / "td3_run.json")
     assert main(["export", "--policy", str(tmp_path / "nonres"), "--residual-gate", "stairs_up", "--out", str(tmp_path / "nonres_gated")]) == 2
-    with pytest.raises(SystemExit, match="one of --mirror-average or --residual-gate"):
+    with pytest.raises(SystemExit, match="one of --mirror-average, --residual-gate or --belly-push"):
         main(["export", "--policy", str(tmp_path / "plain"), "--residual-gate", "stairs_up", "--mirror-average", "--out", str(tmp_path / "both")])
     for refused in ("twice", "unknown", "nonres_gated", "both"):
         assert not (tmp_path / refused).exists()
@@ -223,6 +223,56 @@ def test_gated_residual_policy_acts_as_the_baseline_on_stairs_up_and_as_before_e
     assert direct.residual_gate == "stairs_up" and direct.meta["network"] == gated.meta["network"]
     with pytest.raises(ValueError, match="not a residual"):
         export_model(root / "td3.zip", tmp_path / "direct_plain", root / "td3_vn.pkl", root / "td3_run.json", residual_gate="stairs_up")
+
+
+def test_residual_policy_re_exported_over_the_belly_push_baseline(trained, tmp_path):
+    """`flipper export --policy P --belly-push`: the same weights over the baseline with its
+    belly_push rule (policies.baseline): the plain policy's action plus the rule's change where
+    the terrain reaches the belly, the same action elsewhere. A training run's setting is exported
+    with it; a plain (non-residual) policy, a second re-export and a non-boolean are refused."""
+    from flipperctl.policies.baseline import BaselineController
+    from flipperctl.policies.evaluation import make_eval_env
+    from flipperctl.policies.residual import combine
+    from flipperctl.tools.cli import main
+
+    model, venv, root = trained["td3"]
+    (root / "res_run.json").write_text(json.dumps({"algo": "td3", "config": {"residual_scale": 0.5}}))
+    export_model(root / "td3.zip", tmp_path / "plain", root / "td3_vn.pkl", root / "res_run.json")
+    assert main(["export", "--policy", str(tmp_path / "plain"), "--belly-push", "--out", str(tmp_path / "push")]) == 0
+    plain, push = load_policy(tmp_path / "plain"), load_policy(tmp_path / "push")
+    assert push.meta["baseline_belly_push"] is True and "baseline_belly_push" not in plain.meta
+    env = make_eval_env("rough", (0.3, 1.0))
+    try:
+        u = env.unwrapped
+        rule = BaselineController(u.builder, u.mapping, belly_push=True)
+        obs, _ = env.reset(seed=66009)
+        touched = same = 0
+        for _ in range(400):
+            np.testing.assert_allclose(push(obs), combine(rule(obs), plain.network(obs), 0.5), atol=1e-6)
+            if any(rule.belly_contact(obs)):
+                touched += int(np.abs(push(obs) - plain(obs)).max() > 1e-3)
+            else:
+                np.testing.assert_array_equal(push(obs), plain(obs))
+                same += 1
+            obs, _, terminated, truncated, _ = env.step(push(obs))
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    assert touched > 10 and same > 10  # both seen, and the rule changes the action where it acts
+
+    assert main(["export", "--policy", str(tmp_path / "push"), "--belly-push", "--out", str(tmp_path / "twice")]) == 2
+    export_model(root / "td3.zip", tmp_path / "nonres", root / "td3_vn.pkl", root / "td3_run.json")
+    assert main(["export", "--policy", str(tmp_path / "nonres"), "--belly-push", "--out", str(tmp_path / "nonres_push")]) == 2
+    assert not (tmp_path / "twice").exists() and not (tmp_path / "nonres_push").exists()
+    meta = json.loads((tmp_path / "push" / "policy.json").read_text())
+    meta["baseline_belly_push"] = "yes"
+    (tmp_path / "push" / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyLoadError, match="baseline_belly_push must be true or false"):
+        load_policy(tmp_path / "push")
+    (root / "push_run.json").write_text(json.dumps({"algo": "td3", "config": {"residual_scale": 0.5, "baseline_belly_push": True}}))
+    trained_push = load_policy(export_model(root / "td3.zip", tmp_path / "trained_push", root / "td3_vn.pkl", root / "push_run.json"))
+    assert trained_push.meta["baseline_belly_push"] is True
 
 
 def test_cli_export_of_a_checkpoint_keeps_the_runs_residual_scale(trained, tmp_path):

@@ -469,3 +469,20 @@ def test_config_refuses_an_unknown_gate_and_a_gate_without_a_residual():
     with pytest.raises(ValueError, match="needs a residual policy"):
         TrainConfig(algo="td3", residual_gate="stairs_up").validate()
     TrainConfig(algo="td3", residual_scale=0.4, residual_gate="stairs_up").validate()
+
+
+def test_config_belly_push_baseline_is_for_a_residual_and_reaches_the_training_wrapper():
+    from flipperctl.policies.residual import ResidualActionWrapper
+    from flipperctl.sim.env import FlipperEnv
+
+    with pytest.raises(ValueError, match="baseline_belly_push is for a residual policy"):
+        TrainConfig(algo="td3", baseline_belly_push=True).validate()
+    with pytest.raises(ValueError, match="baseline_belly_push must be true or false"):
+        TrainConfig(algo="td3", residual_scale=0.4, baseline_belly_push="yes").validate()
+    TrainConfig(algo="td3", residual_scale=0.4, baseline_belly_push=True).validate()
+    env = FlipperEnv(terrain="flat")
+    try:
+        assert ResidualActionWrapper(env, 0.4, None, belly_push=True).baseline.belly_push
+        assert not ResidualActionWrapper(env, 0.4).baseline.belly_push
+    finally:
+        env.close()
