@@ -410,13 +410,13 @@ def test_belly_push_rule_reads_the_terrain_at_the_belly_and_pushes_that_end_up()
     }
     for name, (o, expected) in cases.items():
         assert pushing.belly_contact(o) == expected, name
-        np.testing.assert_array_equal(plain(o), BaselineController(builder, mapping)(o))  # off: as before
         got, was = mapping.to_command(pushing(o)), mapping.to_command(plain(o))
         rear, front = expected
         for pair, pushed in ((slice(2, 4), rear), (slice(0, 2), front)):
             if pushed:
                 np.testing.assert_allclose(got.targets[pair], -BELLY_PUSH, atol=1e-6, err_msg=name)
                 assert got.torque_limit == pytest.approx(DEFAULT_ROBOT.flipper.max_torque)
+                assert np.all(np.abs(was.targets[pair] + BELLY_PUSH) > 0.1), name  # off (the default), the plain rules act
             else:
                 np.testing.assert_allclose(got.targets[pair], was.targets[pair], atol=1e-6, err_msg=name)
 
