@@ -150,11 +150,8 @@ def export_with_belly_push(policy_dir: str | Path, out_dir: str | Path) -> Path:
     """Copy an exported residual policy so that the baseline under it has its belly_push rule
     (policies.baseline): the same weights over a baseline that acts differently where the
     terrain reaches the belly.  A policy trained over the plain baseline is a new candidate
-    with it, to be measured as one."""
-    from .runtime import load_policy
-
-    if load_policy(policy_dir).residual_scale <= 0:
-        raise ValueError(f"{policy_dir} is not a residual policy (residual_scale 0): it has no baseline under it")
+    with it, to be measured as one.  A plain (non-residual) policy is refused by the loader's
+    check of the copy, as a gate on one is."""
     return _copy_with(policy_dir, out_dir, "baseline_belly_push", True)
 
 
