@@ -126,8 +126,11 @@ def test_larger_suites_extend_the_reported_ones_and_selection_seeds_are_used_now
     fresh, nominal = load_suite("nominal_mixed_600"), load_suite("nominal")
     (entry,) = fresh["entry"]
     assert entry_keys(entry) == entry_keys(nominal["entry"][[e["name"] for e in nominal["entry"]].index("mixed")])
-    own = {"select_150": used_seeds(load_suite("select_150")), "nominal_mixed_600": used_seeds(fresh)}
-    assert len(own["select_150"]) == 300 and len(own["nominal_mixed_600"]) == 600
+    # select_fresh_150: select_150's entries on seeds of their own, for choosing without select_150's history.
+    select, select_fresh = load_suite("select_150"), load_suite("select_fresh_150")
+    assert [entry_keys(e) for e in select_fresh["entry"]] == [entry_keys(e) for e in select["entry"]]
+    own = {"select_150": used_seeds(select), "nominal_mixed_600": used_seeds(fresh), "select_fresh_150": used_seeds(select_fresh)}
+    assert len(own["select_150"]) == 300 and len(own["nominal_mixed_600"]) == 600 and len(own["select_fresh_150"]) == 300
     held_out = set(range(10000, 10030))  # training's periodic evaluation (eval_seed, eval_episodes in the configs)
     for path in SUITE_DIR.glob("*.toml"):
         other = used_seeds(load_suite(path.stem))
