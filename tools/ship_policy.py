@@ -46,7 +46,8 @@ def choose(run: Path, which: str) -> tuple[Path, Path | None, int | None]:
 
 
 def baseline_on_held_out(meta: dict) -> float:
-    """The baseline controller's success on the run's held-out evaluation seeds."""
+    """The success, on the run's held-out evaluation seeds, of the baseline controller the run
+    trained over (with its belly-push rule where the config turned it on)."""
     import gymnasium as gym
     import numpy as np
 
@@ -57,7 +58,7 @@ def baseline_on_held_out(meta: dict) -> float:
     cfg = meta["config"]
     env = gym.make(meta["env"], **(cfg.get("env_kwargs") or {}))
     try:
-        policy = resolve_policy("baseline", env)
+        policy = resolve_policy("baseline-belly-push" if cfg.get("baseline_belly_push") else "baseline", env)
         return float(np.mean([run_episode(env, policy, cfg["eval_seed"] + i)["success"] for i in range(cfg["eval_episodes"])]))
     finally:
         env.close()
@@ -129,7 +130,8 @@ def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | Non
         f"on {meta.get('machine')}.",
         "",
         f"Shipped checkpoint: {step if step is not None else 'the final model'} ({how})."
-        + (f" The baseline controller reaches {100 * meta['baseline_held_out_success']:.0f}% on the same held-out seeds "
+        + (f" The baseline controller{' with its belly-push rule' if (meta.get('config') or {}).get('baseline_belly_push') else ''} reaches "
+           f"{100 * meta['baseline_held_out_success']:.0f}% on the same held-out seeds "
            "(the dashed line in learning_curve.png)." if meta.get("baseline_held_out_success") is not None else ""),
         "",
         "Reproduce (same machine and versions; see training.json for them). The run stops at the config's wall-time "

@@ -325,6 +325,9 @@ def test_shipped_readme_names_the_checkpoint_it_was_shipped_at():
     mirrored = readme("td3_mixed", meta, 150000, {}, which="150000", mirror_average=True)
     assert "--checkpoint 150000 --mirror-average\n" in mirrored and "mirror-averaged" in mirrored
     assert "mirror" not in fixed
+    assert "The baseline controller reaches 70%" in fixed
+    belly = readme("td3_mixed", {**meta, "config": {"baseline_belly_push": True}}, 150000, {})
+    assert "The baseline controller with its belly-push rule reaches 70%" in belly
 
 
 def test_evaluation_reports_how_far_a_residual_network_pulls(trained, tmp_path):
