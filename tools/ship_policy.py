@@ -45,6 +45,11 @@ def choose(run: Path, which: str) -> tuple[Path, Path | None, int | None]:
     return (*checkpoint_files(run, step), step)
 
 
+def baseline_spec(meta: dict) -> str:
+    """The baseline the run trained over, as resolve_policy names it."""
+    return "baseline-belly-push" if (meta.get("config") or {}).get("baseline_belly_push") else "baseline"
+
+
 def baseline_on_held_out(meta: dict) -> float:
     """The success, on the run's held-out evaluation seeds, of the baseline controller the run
     trained over (with its belly-push rule where the config turned it on)."""
@@ -58,7 +63,7 @@ def baseline_on_held_out(meta: dict) -> float:
     cfg = meta["config"]
     env = gym.make(meta["env"], **(cfg.get("env_kwargs") or {}))
     try:
-        policy = resolve_policy("baseline-belly-push" if cfg.get("baseline_belly_push") else "baseline", env)
+        policy = resolve_policy(baseline_spec(meta), env)
         return float(np.mean([run_episode(env, policy, cfg["eval_seed"] + i)["success"] for i in range(cfg["eval_episodes"])]))
     finally:
         env.close()
@@ -130,7 +135,7 @@ def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | Non
         f"on {meta.get('machine')}.",
         "",
         f"Shipped checkpoint: {step if step is not None else 'the final model'} ({how})."
-        + (f" The baseline controller{' with its belly-push rule' if (meta.get('config') or {}).get('baseline_belly_push') else ''} reaches "
+        + (f" The baseline controller{' with its belly-push rule' if baseline_spec(meta) == 'baseline-belly-push' else ''} reaches "
            f"{100 * meta['baseline_held_out_success']:.0f}% on the same held-out seeds "
            "(the dashed line in learning_curve.png)." if meta.get("baseline_held_out_success") is not None else ""),
         "",
