@@ -1,5 +1,5 @@
 """stable-baselines3 callbacks: checkpoints with normalisation and replay buffer,
-evaluation on held-out seeds, reward-term logging, a wall-clock limit."""
+evaluation on held-out seeds, reward-term logging, a wall-clock limit and the step it stopped at."""
 
 from __future__ import annotations
 
@@ -160,6 +160,26 @@ class TimeLimitCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         return time.time() - self._t0 < self.seconds
+
+
+class StepLimitCallback(BaseCallback):
+    """Stops training at environment step ``steps``, where TimeLimitCallback stopped a run.
+
+    A run that ends on its wall-time limit stops inside a rollout: an on-policy run's
+    last update is the last full rollout's, its observation statistics include the
+    partial one. ``--timesteps`` cannot reproduce that (SB3 finishes the rollout it is
+    in), so a seeded run stopped here, at the same step and in the same place in the
+    step, ends with the same weights and statistics as the run stopped by the clock.
+    """
+
+    def __init__(self, steps: int) -> None:
+        super().__init__()
+        if steps < 1:
+            raise ValueError(f"stop_at_step must be >= 1; got {steps}")
+        self.steps = steps
+
+    def _on_step(self) -> bool:
+        return self.num_timesteps < self.steps
 
 
 class ActorWarmupCallback(BaseCallback):

@@ -183,15 +183,19 @@ def train(
     env_id: str | None = None,
     progress_bar: bool = True,
     command: list[str] | None = None,
+    stop_at_step: int | None = None,
 ) -> dict:
-    """Train (or continue) one run; returns a summary dict."""
+    """Train (or continue) one run; returns a summary dict.
+
+    ``stop_at_step`` stops the run at that environment step, as its wall-time limit stopped an
+    earlier run there (callbacks.StepLimitCallback): the exact reproduction of a capped run."""
     import torch
     from stable_baselines3 import A2C, TD3
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
     from .exploration import make_action_noise
-    from .callbacks import ActorWarmupCallback, HeldOutEvalCallback, RewardTermLogger, TimeLimitCallback, VecCheckpointCallback
+    from .callbacks import ActorWarmupCallback, HeldOutEvalCallback, RewardTermLogger, StepLimitCallback, TimeLimitCallback, VecCheckpointCallback
 
     torch.set_num_threads(1)  # two cores: env workers and the learner share them
     config.validate()
@@ -264,6 +268,7 @@ def train(
         "gamma": gamma,
         "seed": seed,
         "timesteps": timesteps,
+        "stop_at_step": stop_at_step,
         "config": {k: (v if not callable(v) else str(v)) for k, v in config.__dict__.items()},
         "versions": _versions(),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
@@ -280,6 +285,8 @@ def train(
         callbacks.append(ActorWarmupCallback(config.actor_warmup_steps))
     if config.max_minutes:
         callbacks.append(TimeLimitCallback(config.max_minutes * 60.0))
+    if stop_at_step is not None:
+        callbacks.append(StepLimitCallback(stop_at_step))
     t0 = time.time()
     remaining = max(0, timesteps - done)
     model.learn(remaining, callback=callbacks, reset_num_timesteps=latest is None, progress_bar=progress_bar, tb_log_name=config.algo)

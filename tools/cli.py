@@ -43,7 +43,9 @@ def _add_train(sub) -> None:
     p.add_argument("--timesteps", type=int, default=200_000, help="total environment steps (default: 200000)")
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
-    p.add_argument("--max-minutes", type=float, default=None, help="stop after this much wall time (default: the config's)")
+    p.add_argument("--max-minutes", type=float, default=None, help="stop after this much wall time (default: the config's; 0: no limit)")
+    p.add_argument("--stop-at-step", type=int, default=None, metavar="STEPS",
+                   help="stop at this environment step, where a run's wall-time limit stopped it (reproduces that run's final model exactly)")
     p.add_argument("--n-envs", type=int, default=None, help="parallel environments (default: the config's)")
     p.add_argument("--no-randomization", action="store_true", help="train with domain randomisation off")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -72,6 +74,7 @@ def _train(args) -> int:
         env_id=args.env,
         progress_bar=not args.no_progress,
         command=["flipper"] + sys.argv[1:],
+        stop_at_step=args.stop_at_step,
     )
     print(json.dumps(summary, indent=2))
     return 0

@@ -117,14 +117,28 @@ def main(argv: list[str] | None = None) -> int:
             data = json.loads(f.read_text())
             shutil.copy(f, out / f"eval_{suite}.json")
             evals[suite] = data["summary"]
-    (out / "README.md").write_text(readme(args.name, meta, step, evals, args.note, args.checkpoint, args.mirror_average, args.residual_gate))
+    (out / "README.md").write_text(readme(args.name, meta, step, evals, args.note, args.checkpoint, args.mirror_average, args.residual_gate,
+                                          final_model=model.name == "final_model.zip"))
     print(f"shipped {model} as {out}")
     return 0
 
 
-def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | None = None, which: str = "best", mirror_average: bool = False,
-           residual_gate: str | None = None) -> str:
+def reproduce_command(meta: dict, final_model: bool) -> str:
+    """The run's command; for a run's final model, stopped at the step where its wall-time
+    limit stopped it (--stop-at-step), with no limit of its own to stop it sooner."""
     cmd = " ".join(meta.get("command") or [])
+    if final_model and "--stop-at-step" not in cmd:
+        cmd += f" --stop-at-step {meta['timesteps']} --max-minutes 0"
+    return cmd
+
+
+def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | None = None, which: str = "best", mirror_average: bool = False,
+           residual_gate: str | None = None, final_model: bool = False) -> str:
+    cmd = reproduce_command(meta, final_model)
+    where = ("the shipped model is the run's final model, at the step where the limit stopped it; the run below "
+             "stops at that step (--stop-at-step) and so ends with the same weights and observation statistics:"
+             if final_model else
+             "the shipped checkpoint is at a fixed step count, which a seeded run reaches with the same weights:")
     how = {"best": "the one with the highest held-out success during training, seeds 10000+; the evaluation suites use 20000+",
            "final": "the run's final model"}.get(which, "the step count given with --checkpoint; the held-out seeds are 10000+, the evaluation suites 20000+")
     lines = [
@@ -140,8 +154,7 @@ def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | Non
            "(the dashed line in learning_curve.png)." if meta.get("baseline_held_out_success") is not None else ""),
         "",
         "Reproduce (same machine and versions; see training.json for them). The run stops at the config's wall-time "
-        "limit (max_minutes), so how far it gets depends on the machine's load; the shipped checkpoint is at a fixed "
-        "step count, which a seeded run reaches with the same weights:",
+        f"limit (max_minutes), so how far it gets depends on the machine's load; {where}",
         "",
         "```bash",
         cmd,

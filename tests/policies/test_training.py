@@ -6,6 +6,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 import torch
 
@@ -486,3 +487,44 @@ def test_config_belly_push_baseline_is_for_a_residual_and_reaches_the_training_w
         assert not ResidualActionWrapper(env, 0.4).baseline.belly_push
     finally:
         env.close()
+
+
+TINY_A2C = """
+algo = "a2c"
+env = "Flipper-Flat-v0"
+reward = "dense"
+n_envs = 2
+vec_env = "dummy"
+normalize_obs = true
+eval_every = 1000000
+eval_episodes = 1
+eval_seed = 10000
+checkpoint_every = 1000000
+[hyperparams]
+n_steps = 16
+policy_kwargs = { net_arch = [32, 32] }
+"""
+
+
+def test_a_run_stopped_at_the_step_its_time_limit_stopped_it_ends_with_the_same_weights(tmp_path):
+    """The exact reproduction of a shipped final model from a capped run (--stop-at-step)."""
+    import pickle
+
+    from stable_baselines3 import A2C
+
+    path = tmp_path / "tiny_a2c.toml"
+    path.write_text(TINY_A2C)
+    capped_cfg = TrainConfig.load(path)
+    capped_cfg.max_minutes = 0.05  # 3 s: the clock stops it, at a step no one chose
+    capped = train(capped_cfg, tmp_path / "capped", seed=5, timesteps=10**6, progress_bar=False)
+    steps = capped["timesteps"]
+    assert 0 < steps < 10**6
+    again = train(TrainConfig.load(path), tmp_path / "stopped", seed=5, timesteps=10**6, progress_bar=False, stop_at_step=steps)
+    assert again["timesteps"] == steps
+    models = [A2C.load(str(tmp_path / run / "final_model.zip"), device="cpu") for run in ("capped", "stopped")]
+    for a, b in zip(*(m.policy.parameters() for m in models)):
+        assert torch.equal(a, b)
+    # The observation statistics include the rollout the limit cut short, the weights do not.
+    rms = [pickle.loads((tmp_path / run / "final_vecnormalize.pkl").read_bytes()).obs_rms for run in ("capped", "stopped")]
+    assert rms[0].count == rms[1].count
+    assert np.array_equal(rms[0].mean, rms[1].mean) and np.array_equal(rms[0].var, rms[1].var)
