@@ -328,6 +328,11 @@ def test_shipped_readme_names_the_checkpoint_it_was_shipped_at():
     assert "The baseline controller reaches 70%" in fixed
     belly = readme("td3_mixed", {**meta, "config": {"baseline_belly_push": True}}, 150000, {})
     assert "The baseline controller with its belly-push rule reaches 70%" in belly
+    assert "--stop-at-step" not in best + fixed
+    # A run's final model (the one its wall-time limit stopped at 942296 steps) reproduces by
+    # stopping there, with no limit of its own to stop sooner.
+    final = readme("a2c_mixed", {**meta, "timesteps": 942296}, 942296, {}, final_model=True)
+    assert "flipper train --seed 0 --stop-at-step 942296 --max-minutes 0\n" in final and "the run's final model" in final
 
 
 def test_evaluation_reports_how_far_a_residual_network_pulls(trained, tmp_path):

@@ -3,7 +3,7 @@
 States: the belly-push baseline's own (zero residual) on 6 nominal mixed courses; each
 checkpoint sees them through its own observation normalisation. Prints, per checkpoint,
 the mean |network output| (before the residual's 0.4 scale) and the median noise std per action.
-usage: python docs/candidates/twentieth/sizes.py RUN_DIR
+usage: python docs/candidates/twentieth/sizes.py RUN_DIR (checkpoints and the final model)
 """
 import sys
 from pathlib import Path
@@ -28,9 +28,12 @@ for episode in range(6):
         if done[0]:
             break
 states = np.array(states)
-for model_file in sorted((run / "checkpoints").glob("model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1])):
-    steps = model_file.stem.split("_")[1]
-    norm = VecNormalize.load(str(run / "checkpoints" / f"vecnormalize_{steps}_steps.pkl"), DummyVecEnv(fns))
+checkpoints = sorted((run / "checkpoints").glob("model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))
+models = [(f.stem.split("_")[1], f, run / "checkpoints" / f"vecnormalize_{f.stem.split('_')[1]}_steps.pkl") for f in checkpoints]
+if (run / "final_model.zip").exists():
+    models.append(("final", run / "final_model.zip", run / "final_vecnormalize.pkl"))
+for steps, model_file, stats in models:
+    norm = VecNormalize.load(str(stats), DummyVecEnv(fns))
     model = A2C.load(str(model_file), device="cpu")
     x = torch.as_tensor(norm.normalize_obs(states), dtype=torch.float32)
     with torch.no_grad():
