@@ -33,7 +33,7 @@ models = [(f.stem.split("_")[1], f, run / "checkpoints" / f"vecnormalize_{f.stem
 if (run / "final_model.zip").exists():
     models.append(("final", run / "final_model.zip", run / "final_vecnormalize.pkl"))
 for steps, model_file, stats in models:
-    norm = VecNormalize.load(str(stats), DummyVecEnv(fns))
+    norm = VecNormalize.load(str(stats), env)  # only its statistics are used: the one env serves every checkpoint
     model = A2C.load(str(model_file), device="cpu")
     x = torch.as_tensor(norm.normalize_obs(states), dtype=torch.float32)
     with torch.no_grad():
