@@ -3,7 +3,7 @@
 A policy is any object with ``__call__(obs: np.ndarray) -> np.ndarray`` (5 values
 in [-1, 1]: four flipper targets and the compliance), ``blind: bool`` and
 ``control_hz: float``.  Exported policies come from
-``flipperctl.policies.runtime.load_policy`` (imported only by the CLI, never here).
+``flipperctl.policies.runtime.exported.load_policy`` (imported only by the CLI, never here).
 """
 
 from __future__ import annotations

@@ -28,7 +28,7 @@ def _add_demo(sub) -> None:
 
 
 def _demo(args) -> int:
-    from .demo import run_demo
+    from ..integration.demo import run_demo
 
     return run_demo(args)
 
@@ -53,7 +53,7 @@ def _add_train(sub) -> None:
 
 
 def _train(args) -> int:
-    from ..policies.training import TrainConfig, train
+    from ..policies.learning.training import TrainConfig, train
 
     cfg = TrainConfig.load(args.config or args.algo)
     if cfg.algo != args.algo:
@@ -95,7 +95,7 @@ def _add_eval(sub) -> None:
 
 
 def _eval(args) -> int:
-    from ..policies.evaluation import main_eval
+    from ..policies.learning.evaluation import main_eval
 
     return main_eval(args)
 
@@ -116,9 +116,9 @@ def _add_export(sub) -> None:
 
 
 def _export(args) -> int:
-    from ..policies.export import export_ensemble, export_gated, export_mirror_averaged, export_model, export_with_belly_push
-    from ..policies.runtime import policy_path
-    from ..policies.training import checkpoint_files, checkpoint_steps
+    from ..policies.learning.export import export_ensemble, export_gated, export_mirror_averaged, export_model, export_with_belly_push
+    from ..policies.runtime.exported import policy_path
+    from ..policies.learning.training import checkpoint_files, checkpoint_steps
 
     if args.ensemble:
         if args.run or args.model or args.policy or args.mirror_average or args.residual_gate or args.belly_push:
@@ -174,7 +174,7 @@ def _add_bench(sub) -> None:
     s.add_argument("--markdown", default=None, metavar="FILE", help="also write the figures into this file's simulator section (e.g. BENCHMARKS.md)")
     s.set_defaults(func=_bench_sim)
     h = bsub.add_parser("hardware", help="control-loop timing against the virtual robot (60 s at 100 Hz)", description="Period jitter, TPDO-to-RPDO latency and bus load of the deploy loop against the virtual robot in real time.")
-    from .bench_hardware import add_arguments, run
+    from ..hardware.benchmark import add_arguments, run
 
     add_arguments(h)
     h.set_defaults(func=run)
@@ -186,7 +186,7 @@ def _bench_sim(args) -> int:
     res = run(seconds=args.seconds, terrain=args.terrain, repeats=args.repeats)
     if args.markdown:
         from ..sim.benchmark import SECTION, markdown
-        from .benchmarks_md import update_section
+        from ..integration.benchmarks_md import update_section
 
         update_section(Path(args.markdown), SECTION, markdown(res, "flipper " + " ".join(sys.argv[1:])))
     if args.json:
@@ -208,7 +208,7 @@ def _add_drive(sub) -> None:
 
 
 def _drive(args) -> int:
-    from ..policies.evaluation import drive_once
+    from ..policies.learning.evaluation import drive_once
 
     rec = drive_once(args.policy, args.terrain, args.difficulty, args.seed, args.video)
     print(json.dumps({k: v for k, v in rec.items() if k != "trace"}, indent=2))

@@ -61,7 +61,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "safety event.",
         epilog=DEPLOY_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     d.add_argument("--policy", default="hold", metavar="PATH|hold|sweep",
-                   help="an exported policy (loaded with flipperctl.policies.runtime.load_policy), or a built-in: "
+                   help="an exported policy (loaded with flipperctl.policies.runtime.exported.load_policy), or a built-in: "
                         "hold (keep the flippers where they are) or sweep (slow sine on all flippers) (default: hold)")
     _common_bus_options(d)
     d.add_argument("--duration", type=float, metavar="S",
@@ -128,7 +128,7 @@ def load_policy_arg(spec: str) -> Any:
 
     if spec in BUILTIN:
         return BUILTIN[spec]()
-    from .e2e_policy import controller_policy  # lazy: only for a file or a shipped name
+    from ..policies.runtime.registry import controller_policy  # lazy: only for a file or a shipped name
 
     return controller_policy(spec)
 

@@ -10,10 +10,10 @@ import pytest
 
 from flipperctl.hardware.config import HardwareConfig
 from flipperctl.hardware.virtual.faults import FaultSpec, NaNPolicy, SlowPolicy
-from flipperctl.policies.evaluation import make_eval_env, resolve_policy, run_episode
+from flipperctl.policies.learning.evaluation import make_eval_env, resolve_policy, run_episode
 from flipperctl.robot import DEFAULT_ROBOT
-from flipperctl.tools.e2e import once_after_cycle, run_over_can
-from flipperctl.tools.fault_matrix import ONSET, Scenario, log_check, run_scenario
+from flipperctl.integration.over_can import once_after_cycle, run_over_can
+from flipperctl.integration.fault_matrix import ONSET, Scenario, log_check, run_scenario
 
 POLICY = "shipped"
 
@@ -95,7 +95,7 @@ def test_operator_retries_a_refused_re_arm(monkeypatch):
     # heartbeat is still due): reset_faults has left the supervisor DISARMED, not
     # stopped, and the operator must keep trying. This once ended the run unarmed.
     from flipperctl.hardware import ArmingError, FlipperController
-    from flipperctl.tools.fault_matrix import scenarios
+    from flipperctl.integration.fault_matrix import scenarios
 
     calls = {"n": 0}
     arm = FlipperController.arm
@@ -118,7 +118,7 @@ def test_operator_retries_a_refused_re_arm(monkeypatch):
 
 
 def test_agreement_section_names_the_shipped_policy_it_measured():
-    from flipperctl.tools.agreement import section
+    from flipperctl.integration.agreement import section
 
     def result(suite, policy):
         return {"suite": suite, "policy": policy, "seeds": 2, "sim_success_rate": 0.5, "can_success_rate": 0.5,
@@ -246,7 +246,7 @@ def test_a_whole_process_stall_is_no_lost_controller_heartbeat_to_the_virtual_dr
 
 
 def test_the_gc_pause_script_refuses_bad_arguments(capsys):
-    from flipperctl.tools.gc_pause import main
+    from flipperctl.integration.gc_benchmark import main
 
     with pytest.raises(SystemExit) as exc:
         main(["--runs", "0"])

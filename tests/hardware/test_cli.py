@@ -92,7 +92,7 @@ def _export_constant_policy(folder, action, blind: bool):
     from safetensors.numpy import save_file
 
     from flipperctl.onboard import ActionSpec, HeightmapSpec, ObservationBuilder
-    from flipperctl.policies.runtime import META_NAME, WEIGHTS_NAME, metadata_template
+    from flipperctl.policies.runtime.exported import META_NAME, WEIGHTS_NAME, metadata_template
     from flipperctl.robot import DEFAULT_ROBOT
 
     builder = ObservationBuilder(DEFAULT_ROBOT, None if blind else HeightmapSpec(), 5)

@@ -94,7 +94,7 @@ def test_mirroring_twice_is_the_identity_and_swaps_left_and_right():
 def test_the_baseline_acts_mirrored_on_a_mirrored_observation():
     """The baseline is left-right symmetric; this pins the mirror maps to its conventions."""
     from flipperctl.onboard import ActionMapping
-    from flipperctl.policies.baseline import BaselineController
+    from flipperctl.policies.runtime.baseline import BaselineController
 
     b, mapping = ObservationBuilder(heightmap=HeightmapSpec()), ActionMapping()
     base = BaselineController(b, mapping)

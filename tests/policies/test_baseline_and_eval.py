@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from flipperctl.policies.baseline import BaselineController
-from flipperctl.policies.evaluation import evaluate, load_suite, markdown_table, run_episode, summarize
+from flipperctl.policies.runtime.baseline import BaselineController
+from flipperctl.policies.learning.evaluation import evaluate, load_suite, markdown_table, run_episode, summarize
 from flipperctl.sim.env import FlipperEnv
 
 
@@ -88,26 +88,8 @@ def test_suite_entries_of_one_terrain_need_distinct_names(tmp_path):
     assert [e["name"] for e in load_suite("select")["entry"]] == ["mixed", "mixed_top"]
 
 
-def test_headroom_counts_episodes_an_offset_of_the_baseline_wins_back(tmp_path):
-    from flipperctl.tools import headroom
-
-    entry = {"name": "step_up", "terrain": "step_up", "difficulty": [1.0, 1.0], "config": {}}
-    zero = headroom._tries((entry, 7, [[0.0] * 5], 0.4))  # a zero offset is the baseline itself
-    assert zero == {"seed": 7, "baseline": False, "crossed_by": []}, "the baseline was expected to fail a 0.5 m step"
-    suite = tmp_path / "one.toml"
-    suite.write_text('seed = 7\nepisodes = 1\n[[entry]]\nterrain = "step_up"\ndifficulty = [1.0, 1.0]\n')
-    out = tmp_path / "headroom.json"
-    assert headroom.main(["--suite", str(suite), "--entry", "step_up", "--tries", "2", "--workers", "1", "--out", str(out)]) == 0
-    result = json.loads(out.read_text())
-    s, (ep,) = result["summary"], result["episodes"]
-    assert s["baseline_failures"] == 1 and len(result["offsets"]) == 2
-    assert s["won_back_by_an_offset"] == int(bool(ep["crossed_by"])) and set(ep["crossed_by"]) <= {0, 1}
-    with pytest.raises(SystemExit):
-        headroom.main(["--suite", str(suite), "--entry", "stairs_up"])
-
-
 def test_larger_suites_extend_the_reported_ones_and_selection_seeds_are_used_nowhere_else():
-    from flipperctl.policies.evaluation import SUITE_DIR, suite_seeds
+    from flipperctl.policies.learning.evaluation import SUITE_DIR, suite_seeds
 
     def entry_keys(entry: dict) -> dict:
         return {key: entry[key] for key in ("terrain", "difficulty", "config")}
@@ -142,7 +124,7 @@ def test_larger_suites_extend_the_reported_ones_and_selection_seeds_are_used_now
 
 
 def test_success_interval_and_paired_outcomes():
-    from flipperctl.policies.evaluation import paired_outcomes, success_interval
+    from flipperctl.policies.learning.evaluation import paired_outcomes, success_interval
 
     low, high = success_interval(36, 40)  # Wilson, by hand: centre 0.8650, half-width 0.0955
     assert low == pytest.approx(0.7695, abs=1e-3) and high == pytest.approx(0.9604, abs=1e-3)
@@ -158,8 +140,8 @@ def test_success_interval_and_paired_outcomes():
 
 
 def test_policy_report_gives_intervals_and_paired_outcomes():
-    from flipperctl.policies.evaluation import summarize
-    from flipperctl.tools.report_policies import section
+    from flipperctl.policies.learning.evaluation import summarize
+    from flipperctl.policies.learning.report import section
 
     def run(successes):
         eps = [{"entry": "mixed", "seed": 20000 + i, "success": ok, "terrain": "mixed", "difficulty": 0.5, "time_to_goal": 20.0 if ok else None,
@@ -177,7 +159,7 @@ def test_policy_report_gives_intervals_and_paired_outcomes():
 
 
 def test_ablation_tables_pool_seeds_and_pair_arms_episode_by_episode(tmp_path):
-    from flipperctl.tools.ablations import plot, plot_curves, pooled, table
+    from flipperctl.policies.learning.ablations import plot, plot_curves, pooled, table
 
     def run(successes):
         return {"episodes": [{"entry": "mixed", "seed": 20000 + i, "success": ok} for i, ok in enumerate(successes)]}
@@ -217,81 +199,6 @@ def test_an_episode_does_not_depend_on_the_worker_count_or_the_episodes_before_i
     assert one == two
 
 
-def test_episodes_csv_flattens_eval_files_one_row_per_episode(tmp_path, capsys):
-    import csv
-
-    from flipperctl.tools import episodes_csv
-
-    suite_file = tmp_path / "two.toml"
-    suite_file.write_text('name = "two"\nseed = 5\nepisodes = 2\n[[entry]]\nterrain = "flat"\ndifficulty = [0.0, 0.0]\n')
-    result = evaluate("baseline", load_suite(str(suite_file)))
-    (tmp_path / "b.json").write_text(json.dumps(result))
-    out = tmp_path / "eps.csv"
-    assert episodes_csv.main(["--out", str(out), f"base={tmp_path / 'b.json'}", f"again={tmp_path / 'b.json'}"]) == 0
-    rows = list(csv.DictReader(open(out)))
-    assert len(rows) == 4 and [r["policy"] for r in rows] == ["base", "base", "again", "again"]
-    assert [int(r["seed"]) for r in rows[:2]] == [e["seed"] for e in result["episodes"]]
-    assert [int(r["success"]) for r in rows[:2]] == [int(e["success"]) for e in result["episodes"]]
-    assert rows[0]["suite"] == "two" and rows[0]["residual_mean_abs"] == ""  # the baseline has no residual
-    assert rows[0]["end_obstacle"] == "flat" and float(rows[0]["end_front_push"]) == 0.0
-    assert episodes_csv.main(["--out", str(out), "no-equals-sign"]) == 2
-    assert episodes_csv.main(["--out", str(out), f"x={tmp_path / 'missing.json'}"]) == 2
-    assert "no file" in capsys.readouterr().err
-
-
-def test_stairs_stall_reports_how_stuck_episodes_end(tmp_path, capsys):
-    import math
-
-    from flipperctl.tools import stairs_stall
-
-    out = tmp_path / "stall.json"
-    assert stairs_stall.main(["--difficulties", "1.0", "--episodes", "1", "--json", str(out)]) == 0
-    assert "| 1.00 |" in capsys.readouterr().out
-    (row,) = json.loads(out.read_text())["rows"]
-    # Seed 60000 is a 43 deg flight (terrain scale 1.08) on which the baseline stalls, its belts
-    # slipping (the stall this tool was written to explain; BENCHMARKS.md, 'Why robots stall on stairs').
-    assert row["goals"] == 0 and len(row["stuck"]) == row["episodes"] == 1
-    for s in row["stuck"]:  # the baseline stalls on most seeds there; bounds any stall must meet
-        assert s["seed"] == 60000 and 35.0 < s["angle_deg"] <= 45.0  # 40 deg times the randomised terrain scale
-        assert 0.0 <= s["slip_share"] <= 1.5 and 0.0 <= s["max_normal_tilt_deg"] <= 90.0
-        assert abs(s["normal_force_along_slope"]) < 1.0
-        mu = math.tan(math.radians(s["angle_deg"])) / s["friction_needed"]
-        assert 0.5 < mu < 1.5  # the episode's belt friction, about the nominal 0.95
-    # The baseline commands the same angle left and right: its stance on the flight is symmetric.
-    assert row["climbing_steps"] > 20 and len(row["stance_deg"]) == 4
-    assert row["left_right_deg"] < 3.0, row["stance_deg"]
-    assert stairs_stall.stance([np.radians([10.0, 30.0, -5.0, 5.0])]) == {"climbing_steps": 1, "stance_deg": [10.0, 30.0, -5.0, 5.0], "left_right_deg": 15.0}
-    with pytest.raises(SystemExit):
-        stairs_stall.main(["--episodes", "0"])
-    with pytest.raises(SystemExit):
-        stairs_stall.main(["--difficulties", "1.5"])
-
-
-def test_where_failed_reruns_only_the_failed_episodes_and_counts_them_by_obstacle(tmp_path, capsys):
-    from flipperctl.tools import where_failed
-
-    suite = tmp_path / "rough_top.toml"
-    suite.write_text('name = "rough_top"\nseed = 4\nepisodes = 2\n[[entry]]\nterrain = "rough"\ndifficulty = [1.0, 1.0]\n'
-                     "[entry.config.randomization]\nenabled = false\n")
-    # Seed 4 is the front-face stall of the test above; seed 5 is said to be crossed, so it is not re-run.
-    earlier = tmp_path / "eval.json"
-    earlier.write_text(json.dumps({"suite": "rough_top", "episodes": [{"entry": "rough", "seed": 4, "success": False},
-                                                                     {"entry": "rough", "seed": 5, "success": True}]}))
-    out = tmp_path / "where.json"
-    assert where_failed.main(["--policy", "baseline", "--episodes", str(earlier), "--suite", str(suite), "--workers", "1", "--json", str(out)]) == 0
-    printed = capsys.readouterr().out
-    assert "1 failed episodes re-run, 1 failed again" in printed and "| rough | 1 | 0 | 1 | 0 | 1 |" in printed
-    result = json.loads(out.read_text())
-    assert [r["seed"] for r in result["episodes"]] == [4]
-    assert result["counts"] == {"rough": {"failed": 1, "tipped": 0, "stuck": 1, "high_centred": 0, "front_face": 1}}
-    # Episodes of another suite, and a CSV without the policy and suite its rows are for, are refused.
-    assert where_failed.main(["--policy", "baseline", "--episodes", str(earlier), "--suite", "nominal"]) == 2
-    table = tmp_path / "episodes.csv"
-    table.write_text("policy,suite,entry,seed,success\nbaseline,rough_top,rough,4,0\n")
-    assert where_failed.main(["--policy", "baseline", "--episodes", str(table)]) == 2
-    assert "give --csv-policy and --suite" in capsys.readouterr().err
-
-
 def test_stairs_detector_flags_flights_of_stairs_up_and_hardly_any_other_obstacle():
     """BaselineController.stairs_up_ahead (the residual gate "stairs_up", policies.gates): on most
     steps of a flight of stairs up, its approach included; on no more than 5% of the steps of the
@@ -321,7 +228,7 @@ def test_stair_edge_lies_between_the_steepest_ramp_and_the_lowest_stair_the_cour
     import math
 
     from flipperctl.onboard import HeightmapSpec
-    from flipperctl.policies.baseline import STAIR_EDGE, STEEPEST_RAMP
+    from flipperctl.policies.runtime.baseline import STAIR_EDGE, STEEPEST_RAMP
     from flipperctl.sim import terrain
     from flipperctl.sim.config import DEFAULT_RANDOMIZATION
 
@@ -378,7 +285,7 @@ def test_belly_push_rule_reads_the_terrain_at_the_belly_and_pushes_that_end_up()
     front ones. An edge across the course (a step) is not a block under the belly, and with the
     nose down the rear flippers keep holding the tail up. Off by default: the plain rules act."""
     from flipperctl.onboard import ActionMapping, HeightmapSpec, ObservationBuilder
-    from flipperctl.policies.baseline import BELLY_PUSH
+    from flipperctl.policies.runtime.baseline import BELLY_PUSH
     from flipperctl.robot import DEFAULT_ROBOT
 
     mapping = ActionMapping(DEFAULT_ROBOT)
@@ -428,7 +335,7 @@ def test_belly_push_rule_drives_off_a_block_the_plain_baseline_high_centres_on()
     # Rough ground, training randomisation, a seed no suite uses (66009; the probe in
     # docs/candidates/eighteenth): the plain baseline stalls with the rear of its belly on the
     # last blocks, nose up, tracks in the air; pushing the rear flippers down drives it off.
-    from flipperctl.policies.evaluation import make_eval_env
+    from flipperctl.policies.learning.evaluation import make_eval_env
 
     env = make_eval_env("rough", (0.3, 1.0))
     try:

@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from flipperctl.policies.export import export_model
-from flipperctl.policies.runtime import PolicyLoadError, load_policy
+from flipperctl.policies.learning.export import export_model
+from flipperctl.policies.runtime.exported import PolicyLoadError, load_policy
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +103,7 @@ def test_loader_refuses_other_robots_and_other_layouts(trained, tmp_path):
 
 def test_runtime_imports_neither_sb3_nor_pybullet():
     code = (
-        "import sys; import flipperctl.policies.runtime as r; "
+        "import sys; import flipperctl.policies.runtime.exported as r; "
         "bad = [m for m in ('stable_baselines3', 'pybullet', 'flipperctl.sim', 'torch') if m in sys.modules]; "
         "print(bad); sys.exit(1 if bad else 0)"
     )
@@ -112,8 +112,8 @@ def test_runtime_imports_neither_sb3_nor_pybullet():
 
 
 def test_residual_policy_exports_baseline_plus_scaled_network(trained, tmp_path):
-    from flipperctl.policies.baseline import BaselineController
-    from flipperctl.policies.residual import combine
+    from flipperctl.policies.runtime.baseline import BaselineController
+    from flipperctl.policies.learning.residual import combine
 
     model, venv, root = trained["td3"]
     (root / "res_run.json").write_text(json.dumps({"algo": "td3", "config": {"residual_scale": 0.5}}))
@@ -131,8 +131,8 @@ def test_residual_policy_exports_baseline_plus_scaled_network(trained, tmp_path)
 def test_mirror_averaged_policy_is_left_right_symmetric_and_matches_stable_baselines3(trained, tmp_path):
     """policy(o) = baseline(o) + scale * (net(o) + mirror(net(mirror(o)))) / 2, with net the SB3
     actor; so policy(mirror(o)) = mirror(policy(o)) exactly, while the plain export is not."""
-    from flipperctl.policies.baseline import BaselineController
-    from flipperctl.policies.residual import combine
+    from flipperctl.policies.runtime.baseline import BaselineController
+    from flipperctl.policies.learning.residual import combine
     from flipperctl.tools.cli import main
 
     model, venv, root = trained["td3"]
@@ -165,7 +165,7 @@ def test_gated_residual_policy_acts_as_the_baseline_on_stairs_up_and_as_before_e
     """`flipper export --policy P --residual-gate stairs_up`: the same weights, the correction shut off
     where the baseline sees a flight of stairs up (policies.gates), the plain policy's action elsewhere;
     a training run's gate (its config's residual_gate) is exported with it."""
-    from flipperctl.policies.baseline import BaselineController
+    from flipperctl.policies.runtime.baseline import BaselineController
     from flipperctl.sim.env import FlipperEnv
     from flipperctl.tools.cli import main
 
@@ -230,9 +230,9 @@ def test_residual_policy_re_exported_over_the_belly_push_baseline(trained, tmp_p
     belly_push rule (policies.baseline): the plain policy's action plus the rule's change where
     the terrain reaches the belly, the same action elsewhere. A training run's setting is exported
     with it; a plain (non-residual) policy, a second re-export and a non-boolean are refused."""
-    from flipperctl.policies.baseline import BaselineController
-    from flipperctl.policies.evaluation import make_eval_env
-    from flipperctl.policies.residual import combine
+    from flipperctl.policies.runtime.baseline import BaselineController
+    from flipperctl.policies.learning.evaluation import make_eval_env
+    from flipperctl.policies.learning.residual import combine
     from flipperctl.tools.cli import main
 
     model, venv, root = trained["td3"]
@@ -303,7 +303,7 @@ def test_cli_export_of_a_checkpoint_keeps_the_runs_residual_scale(trained, tmp_p
 def test_ship_policy_takes_only_its_own_suite_results(tmp_path):
     # report_policies writes NAME_SUITE.json for every policy into one folder;
     # td3_4envs_hard.json must not ship with td3 as a suite called "4envs_hard".
-    from flipperctl.tools.ship_policy import suite_results
+    from flipperctl.policies.learning.shipping import suite_results
 
     for name in ("td3_nominal", "td3_hard", "td3_4envs_hard", "td3_4envs_nominal", "a2c_nominal", "td3_notasuite"):
         (tmp_path / f"{name}.json").write_text("{}")
@@ -314,7 +314,7 @@ def test_ship_policy_takes_only_its_own_suite_results(tmp_path):
 
 
 def test_shipped_readme_names_the_checkpoint_it_was_shipped_at():
-    from flipperctl.tools.ship_policy import readme
+    from flipperctl.policies.learning.shipping import readme
 
     meta = {"algo": "td3", "env": "Flipper-Mixed-v0", "reward": "dense", "seed": 0, "timesteps": 150000, "run_dir": "runs/x",
             "command": ["flipper", "train", "--seed", "0"], "baseline_held_out_success": 0.7}
@@ -339,7 +339,7 @@ def test_evaluation_reports_how_far_a_residual_network_pulls(trained, tmp_path):
     """Per episode, the mean |network output| of a residual policy and the share pinned at
     its bound and the share in tanh's flat tails (the figures that show TD3's residuals saturate);
     absent for a plain controller."""
-    from flipperctl.policies.evaluation import RESIDUAL_SATURATED, TANH_FLAT, _stats, make_eval_env, markdown_table, resolve_policy, run_episode
+    from flipperctl.policies.learning.evaluation import RESIDUAL_SATURATED, TANH_FLAT, _stats, make_eval_env, markdown_table, resolve_policy, run_episode
 
     model, venv, root = trained["td3"]
     (root / "res_run.json").write_text(json.dumps({"algo": "td3", "config": {"residual_scale": 0.5}}))
@@ -382,8 +382,8 @@ def test_ensemble_averages_its_members_networks_as_stable_baselines3_computes_th
     from stable_baselines3 import TD3
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from flipperctl.policies.baseline import BaselineController
-    from flipperctl.policies.residual import combine
+    from flipperctl.policies.runtime.baseline import BaselineController
+    from flipperctl.policies.learning.residual import combine
     from flipperctl.sim.env import FlipperEnv
     from flipperctl.tools.cli import main
 
@@ -420,7 +420,7 @@ def test_ensemble_averages_its_members_networks_as_stable_baselines3_computes_th
 
 
 def test_ensemble_export_refuses_members_that_do_not_agree(trained, tmp_path):
-    from flipperctl.policies.export import export_ensemble
+    from flipperctl.policies.learning.export import export_ensemble
     from flipperctl.tools.cli import main
 
     model, venv, root = trained["td3"]
@@ -452,8 +452,8 @@ def test_ensemble_export_refuses_members_that_do_not_agree(trained, tmp_path):
 
 
 def test_ship_ensemble_writes_a_loadable_ensemble_with_each_members_reproduce_command(trained, tmp_path, monkeypatch):
-    import flipperctl.tools.ship_ensemble as ship
-    from flipperctl.policies.training import CONFIG_DIR
+    import flipperctl.policies.learning.ship_ensemble as ship
+    from flipperctl.policies.learning.training import CONFIG_DIR
 
     model, venv, root = trained["td3"]
     monkeypatch.setattr(ship, "SHIPPED_DIR", tmp_path / "shipped")

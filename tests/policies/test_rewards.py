@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from flipperctl.policies.rewards import PRESETS, TERMS, RewardConfig, RewardWrapper, potential
+from flipperctl.policies.learning.rewards import PRESETS, TERMS, RewardConfig, RewardWrapper, potential
 from flipperctl.sim.env import FlipperEnv
 
 
@@ -55,7 +55,7 @@ def test_presets_zero_weights_and_bad_names():
 
 
 def test_residual_size_term_prices_the_networks_output():
-    from flipperctl.policies.residual import ResidualActionWrapper
+    from flipperctl.policies.learning.residual import ResidualActionWrapper
 
     w = -0.05
     env = RewardWrapper(ResidualActionWrapper(FlipperEnv(terrain="flat", randomize=False), 0.4), RewardConfig(preset="custom", weights={"residual_size": w}))
@@ -72,7 +72,7 @@ def test_residual_size_term_prices_the_networks_output():
 
 
 def test_residual_size_needs_a_residual_policy(tmp_path):
-    from flipperctl.policies.training import TrainConfig
+    from flipperctl.policies.learning.training import TrainConfig
 
     cfg = tmp_path / "bad.toml"
     cfg.write_text('algo = "td3"\nreward_weights = { residual_size = -0.05 }\n')

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from flipperctl.policies.training import CONFIG_DIR, TrainConfig, train
+from flipperctl.policies.learning.training import CONFIG_DIR, TrainConfig, train
 
 TINY = """
 algo = "td3"
@@ -117,7 +117,7 @@ def test_zero_init_output_makes_a_residual_policy_start_as_the_baseline(algo):
     from stable_baselines3 import A2C, TD3
 
     import flipperctl.sim  # noqa: F401  (registers the ids)
-    from flipperctl.policies.training import zero_output_layer
+    from flipperctl.policies.learning.training import zero_output_layer
 
     env = gym.make("Flipper-Flat-v0")
     try:
@@ -140,8 +140,8 @@ def test_actor_warmup_trains_only_the_critic_until_its_step():
     from stable_baselines3 import A2C
 
     import flipperctl.sim  # noqa: F401  (registers the ids)
-    from flipperctl.policies.callbacks import ActorWarmupCallback
-    from flipperctl.policies.training import zero_output_layer
+    from flipperctl.policies.learning.callbacks import ActorWarmupCallback
+    from flipperctl.policies.learning.training import zero_output_layer
 
     env = gym.make("Flipper-Flat-v0")
     try:
@@ -173,7 +173,7 @@ def test_actor_warmup_is_refused_for_td3(tmp_path):
 
 def test_train_env_kwargs_reach_only_the_training_envs(tmp_path, monkeypatch):
     """A harder training range must not move the held-out evaluation that picks checkpoints."""
-    from flipperctl.policies import callbacks, training
+    from flipperctl.policies.learning import callbacks, training
 
     seen = {"train": [], "eval": []}
     make_env_fn = training.make_env_fn
@@ -207,7 +207,7 @@ def test_train_env_kwargs_reach_only_the_training_envs(tmp_path, monkeypatch):
 def test_correlated_action_noise_has_the_asked_std_and_correlation_time():
     import numpy as np
 
-    from flipperctl.policies.exploration import StationaryOUNoise, make_action_noise
+    from flipperctl.policies.learning.exploration import StationaryOUNoise, make_action_noise
 
     np.random.seed(0)
     white = make_action_noise(0.3, 1, size=5)
@@ -234,7 +234,7 @@ def test_pre_tanh_penalty_adds_its_term_to_the_td3_actor_loss_and_nothing_else()
     from stable_baselines3 import TD3
 
     import flipperctl.sim  # noqa: F401  (registers the ids)
-    from flipperctl.policies.training import actor_pre_tanh, add_pre_tanh_penalty
+    from flipperctl.policies.learning.training import actor_pre_tanh, add_pre_tanh_penalty
 
     env = gym.make("Flipper-Flat-v0")
     try:
@@ -286,7 +286,7 @@ def test_a_td3_run_with_the_pre_tanh_penalty_ends_with_smaller_pre_tanh_outputs(
     import numpy as np
     from stable_baselines3 import TD3
 
-    from flipperctl.policies.training import actor_pre_tanh
+    from flipperctl.policies.learning.training import actor_pre_tanh
 
     def pre_tanh_size(weight):
         path = tmp_path / f"pen{weight}.toml"
@@ -314,24 +314,8 @@ def _flat_env():
     return gym.make("Flipper-Flat-v0")
 
 
-def test_critic_slope_reads_a_td3_runs_checkpoints_and_replay_buffer(tmp_path, capsys):
-    from flipperctl.tools import critic_slope
-
-    path = tmp_path / "tiny.toml"
-    path.write_text(TINY.replace("checkpoint_every = 500", "checkpoint_every = 200"))
-    train(TrainConfig.load(path), tmp_path / "run", seed=0, timesteps=400, progress_bar=False)
-    rows = critic_slope.measure(tmp_path / "run", [200, 400], states=64)
-    assert [r["step"] for r in rows] == [200, 400]
-    for r in rows:
-        assert r["pre_tanh_abs_median"] > 0 and r["slope_median"] > 0 and 0 <= r["flat_share"] <= 1
-        assert r["slope_p90"] >= r["slope_median"]
-    assert rows[0] != rows[1]  # two checkpoints, two actors
-    assert critic_slope.main(["--run", str(tmp_path / "run"), "--steps", "999"]) == 2
-    assert "no checkpoint" in capsys.readouterr().err
-
-
 def test_bench_td3_learner_times_gradient_steps_and_refuses_zero_threads_or_width(capsys):
-    from flipperctl.tools import bench_td3_learner
+    from flipperctl.policies.learning import learner_benchmark as bench_td3_learner
 
     ms = bench_td3_learner.time_gradient_steps(threads=1, steps=2, repeats=2, obs_dim=8, act_dim=2, width=16, batch=32)
     # The defaults are the shipped TD3's, read from its files rather than written here.
@@ -377,7 +361,7 @@ def test_mirror_augment_with_n_step_returns_keeps_each_column_in_order(tmp_path)
     import numpy as np
 
     from flipperctl.onboard import ActionMapping, ObservationBuilder
-    from flipperctl.policies.mirror import MirroredNStepReplayBuffer
+    from flipperctl.policies.learning.mirror import MirroredNStepReplayBuffer
 
     path = tmp_path / "mirror_nstep.toml"
     path.write_text(TINY.replace('reward = "dense"', 'reward = "dense"\nmirror_augment = true').replace("[hyperparams]", "[hyperparams]\nn_steps = 3"))
@@ -433,7 +417,7 @@ def test_a_gated_residual_environment_applies_the_baseline_alone_on_stairs_up():
     (residual_size 0); elsewhere baseline + scale * action, as without a gate."""
     import numpy as np
 
-    from flipperctl.policies.residual import ResidualActionWrapper, combine
+    from flipperctl.policies.learning.residual import ResidualActionWrapper, combine
     from flipperctl.sim.env import FlipperEnv
 
     env = FlipperEnv(terrain="stairs_up", difficulty=0.5, randomize=False)
@@ -473,7 +457,7 @@ def test_config_refuses_an_unknown_gate_and_a_gate_without_a_residual():
 
 
 def test_config_belly_push_baseline_is_for_a_residual_and_reaches_the_training_wrapper():
-    from flipperctl.policies.residual import ResidualActionWrapper
+    from flipperctl.policies.learning.residual import ResidualActionWrapper
     from flipperctl.sim.env import FlipperEnv
 
     with pytest.raises(ValueError, match="baseline_belly_push is for a residual policy"):

@@ -1,0 +1,82 @@
+"""The main job over the virtual CAN bus: the shipped policy through the hardware
+layer on the simulator-backed virtual robot, in real time.
+
+The video is rendered after each run from recorded poses (replayed in the same
+world), so rendering never disturbs the control loop's timing.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+
+from ..hardware.safety import stop_events, stop_message
+from ..policies.learning.plots import plot_episode_trace
+from ..sim.recorder import write_mp4
+from .over_can import run_over_can
+
+
+def _recorder(poses: list, every: int):
+    def on_cycle(ctl, plant, vr) -> None:
+        if ctl.cycle_index % every == 0:
+            w = plant.world
+            pos, orn = p.getBasePositionAndOrientation(w.robot_id, physicsClientId=w.client)
+            joints = [s[0] for s in p.getJointStates(w.robot_id, w.flipper_joints, physicsClientId=w.client)]
+            poses.append((pos, orn, joints))
+
+    return on_cycle
+
+
+def _replay(plant, poses: list) -> list[np.ndarray]:
+    w = plant.world
+    frames = []
+    for pos, orn, joints in poses:
+        p.resetBasePositionAndOrientation(w.robot_id, pos, orn, physicsClientId=w.client)
+        for j, q in zip(w.flipper_joints, joints):
+            p.resetJointState(w.robot_id, j, q, physicsClientId=w.client)
+        frames.append(w.render())
+    return frames
+
+
+def demo_over_can(spec: str, args, out: Path) -> list[dict]:
+    rows = []
+    for k in range(args.courses):
+        seed = args.seed + k
+        poses: list = []
+        keep = {}
+        t0 = time.time()
+        rec = run_over_can(
+            spec, "mixed", (0.3, 0.7), seed, realtime=True, trace=True, can_log=out / f"course_{k}.blf" if k == 0 else None,
+            telemetry=out / f"course_{k}_telemetry.csv" if k == 0 else None,
+            on_cycle=_recorder(poses, every=10) if (k == 0 and not args.no_video) else None,
+            keep_plant=keep if (k == 0 and not args.no_video) else None,
+        )
+        if k == 0:
+            plot_episode_trace(rec, out / "demo_trace.png", title=f"{rec['terrain']} over CAN ({spec}, seed {seed}): "
+                               + ("reached the goal" if rec["success"] else "did not reach the goal"))
+            if poses:
+                write_mp4(_replay(keep["plant"], poses), out / "demo.mp4", 10.0)
+        if "plant" in keep:
+            keep["plant"].release()
+        t = rec["report"]["timing"]
+        fr = rec["frames_final"]
+        rows.append({
+            "course": rec["terrain"],
+            "difficulty": rec["difficulty"],
+            "success": rec["success"],
+            "time_s": rec["time_to_goal"] if rec["success"] else None,
+            "max_pitch_deg": float(np.degrees(rec["max_abs_pitch"])),
+            "max_roll_deg": float(np.degrees(rec["max_abs_roll"])),
+            "jitter_p99_ms": t.get("jitter_p99_ms"),
+            "tpdo_rpdo_p99_ms": t.get("latency_p99_ms"),
+            "overruns": t.get("overruns"),
+            "frames_sent": fr["sent"],
+            "frames_received": fr["received"],
+            "safety_stop": rec["safety_stopped"],
+            "wall_s": round(time.time() - t0, 1),
+            "stop_reason": next(map(stop_message, stop_events(rec["report"]["safety"]["events"])), None),  # the first stop
+        })
+    return rows

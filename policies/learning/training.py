@@ -1,0 +1,386 @@
+"""Training with stable-baselines3 (A2C, TD3) on the simulator's environments.
+
+Hyperparameters live in versioned TOML files (policies/configs/); the
+rl-baselines3-zoo pybullet settings are the starting point.  A run directory
+holds everything needed to continue or reproduce it:
+
+    run.json              the exact command-line arguments, config and versions
+    checkpoints/          model (+ replay buffer, + normalisation) every N steps
+    tb/                   TensorBoard logs (losses, episode stats, reward terms, evaluations)
+    evaluations.json      periodic evaluation on held-out seeds
+    final_model.zip, final_vecnormalize.pkl
+    learning_curve.png
+
+``resume=True`` continues from the newest checkpoint of the run directory after
+the process was killed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import re
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ..runtime.gates import check_gate
+from .rewards import RESIDUAL_TERMS, RewardConfig, RewardWrapper
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+ALGOS = ("a2c", "td3")
+
+
+@dataclass
+class TrainConfig:
+    algo: str
+    env: str = "Flipper-Mixed-v0"
+    reward: str = "dense"
+    # Weights that override the preset's (policies.rewards.RewardConfig.weights).
+    reward_weights: dict[str, float] = field(default_factory=dict)
+    n_envs: int = 2
+    vec_env: str = "subproc"  # or "dummy" (one process)
+    normalize_obs: bool = True
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    # Merged over env_kwargs for the training envs only (for example a harder
+    # difficulty range): the held-out evaluation keeps env_kwargs, so checkpoints
+    # are still picked on the distribution the policy is measured on.
+    train_env_kwargs: dict[str, Any] = field(default_factory=dict)
+    # Learn a correction of the baseline controller (policies.residual); 0 learns from scratch.
+    residual_scale: float = 0.0
+    # Where the baseline acts alone (policies.gates; e.g. "stairs_up"); None: the correction acts everywhere.
+    residual_gate: str | None = None
+    # The baseline under a residual policy with its belly_push rule (policies.baseline); the export
+    # records it, so the runtime builds the same baseline.
+    baseline_belly_push: bool = False
+    # Zero the policy's output layer at the start, so a residual policy begins as
+    # exactly the baseline controller and exploration noise is the only deviation.
+    zero_init_output: bool = False
+    # A2C: train only the critic for this many steps first (callbacks.ActorWarmupCallback).
+    actor_warmup_steps: int = 0
+    # TD3: weight of mean(u^2) added to the actor's loss, u its output before the tanh
+    # (add_pre_tanh_penalty); 0 leaves SB3's loss as it is.
+    pre_tanh_penalty: float = 0.0
+    # TD3: store every transition and its left-right mirror image (policies.mirror);
+    # with hyperparams n_steps > 1, in SB3's n-step buffer (MirroredNStepReplayBuffer).
+    mirror_augment: bool = False
+    eval_every: int = 25_000
+    eval_episodes: int = 10
+    eval_seed: int = 10_000  # held-out: training episodes are seeded from the run seed
+    checkpoint_every: int = 25_000
+    max_minutes: float | None = None
+
+    @classmethod
+    def load(cls, path: str | Path) -> "TrainConfig":
+        path = Path(path)
+        if not path.exists():
+            candidate = CONFIG_DIR / f"{path}.toml"
+            if not candidate.exists():
+                raise FileNotFoundError(f"no config file {path} (nor {candidate})")
+            path = candidate
+        data = tomllib.loads(path.read_text())
+        allowed = set(cls.__dataclass_fields__)
+        unknown = set(data) - allowed
+        if unknown:
+            raise ValueError(f"{path}: unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}")
+        cfg = cls(**data)
+        cfg.validate()
+        return cfg
+
+    def validate(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {', '.join(ALGOS)}; got {self.algo!r}")
+        if self.vec_env not in ("subproc", "dummy"):
+            raise ValueError(f"vec_env must be 'subproc' or 'dummy'; got {self.vec_env!r}")
+        if self.actor_warmup_steps and self.algo != "a2c":
+            raise ValueError(f"actor_warmup_steps is for algo 'a2c' (TD3 has policy_delay); got algo {self.algo!r}")
+        if self.actor_warmup_steps < 0:
+            raise ValueError(f"actor_warmup_steps must be >= 0; got {self.actor_warmup_steps}")
+        if self.pre_tanh_penalty and self.algo != "td3":
+            raise ValueError(f"pre_tanh_penalty is for algo 'td3' (its actor ends in a tanh); got algo {self.algo!r}")
+        if self.pre_tanh_penalty < 0:
+            raise ValueError(f"pre_tanh_penalty must be >= 0; got {self.pre_tanh_penalty}")
+        if self.mirror_augment and self.algo != "td3":
+            raise ValueError(f"mirror_augment is for algo 'td3' (it fills a replay buffer); got algo {self.algo!r}")
+        if self.n_envs < 1:
+            raise ValueError(f"n_envs must be >= 1; got {self.n_envs}")
+        if self.algo == "td3" and int(self.hyperparams.get("n_steps", 1)) < 1:
+            raise ValueError(f"hyperparams n_steps (TD3's n-step returns) must be >= 1; got {self.hyperparams['n_steps']}")
+        check_gate(self.residual_gate)
+        if self.residual_gate is not None and self.residual_scale <= 0:
+            raise ValueError(f"residual_gate {self.residual_gate!r} needs a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
+        if not isinstance(self.baseline_belly_push, bool):
+            raise ValueError(f"baseline_belly_push must be true or false; got {self.baseline_belly_push!r}")
+        if self.baseline_belly_push and self.residual_scale <= 0:
+            raise ValueError(f"baseline_belly_push is for a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
+        weights = RewardConfig(preset=self.reward, weights=dict(self.reward_weights)).resolved()  # names the bad term
+        residual_terms = sorted(set(weights) & set(RESIDUAL_TERMS))
+        if residual_terms and self.residual_scale <= 0:
+            raise ValueError(f"reward terms {residual_terms} need a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
+
+
+def _schedule(value: Any) -> Any:
+    """'lin_0.001' -> a linear schedule from 0.001 to 0 (the zoo's notation)."""
+    if isinstance(value, str) and value.startswith("lin_"):
+        start = float(value[4:])
+        return lambda progress_remaining: progress_remaining * start
+    return value
+
+
+def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwargs: dict, monitor_dir: str | None = None, residual_scale: float = 0.0, residual_gate: str | None = None,
+                belly_push: bool = False):
+    """A picklable factory for one training environment."""
+
+    def _init() -> gym.Env:
+        import flipperctl.sim  # noqa: F401  (registers the ids in the worker process)
+        from stable_baselines3.common.monitor import Monitor
+
+        env = gym.make(env_id, **env_kwargs)
+        if residual_scale > 0:
+            from .residual import ResidualActionWrapper
+
+            env = ResidualActionWrapper(env, residual_scale, residual_gate, belly_push)
+        env = RewardWrapper(env, reward)
+        env = Monitor(env, filename=None if monitor_dir is None else os.path.join(monitor_dir, str(rank)), info_keywords=("is_success",))
+        env.reset(seed=seed + rank)
+        env.action_space.seed(seed + rank)
+        return env
+
+    return _init
+
+
+def checkpoint_steps(run_dir: Path) -> list[int]:
+    """The step counts of the run's checkpoints (checkpoints/model_N_steps.zip), ascending."""
+    found = (re.match(r"model_(\d+)_steps\.zip", f.name) for f in (Path(run_dir) / "checkpoints").glob("model_*_steps.zip"))
+    return sorted(int(m.group(1)) for m in found if m)
+
+
+def checkpoint_files(run_dir: Path, step: int) -> tuple[Path, Path]:
+    """The model and VecNormalize files of the run's checkpoint at ``step``."""
+    folder = Path(run_dir) / "checkpoints"
+    return folder / f"model_{step}_steps.zip", folder / f"vecnormalize_{step}_steps.pkl"
+
+
+def _latest_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
+    steps = checkpoint_steps(run_dir)
+    return (checkpoint_files(run_dir, steps[-1])[0], steps[-1]) if steps else None
+
+
+def train(
+    config: TrainConfig,
+    out_dir: str | Path,
+    seed: int = 0,
+    timesteps: int = 100_000,
+    resume: bool = False,
+    reward: str | None = None,
+    env_id: str | None = None,
+    progress_bar: bool = True,
+    command: list[str] | None = None,
+    stop_at_step: int | None = None,
+) -> dict:
+    """Train (or continue) one run; returns a summary dict.
+
+    ``stop_at_step`` stops the run at that environment step, as its wall-time limit stopped an
+    earlier run there (callbacks.StepLimitCallback): the exact reproduction of a capped run."""
+    import torch
+    from stable_baselines3 import A2C, TD3
+    from stable_baselines3.common.utils import set_random_seed
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
+    from .exploration import make_action_noise
+    from .callbacks import ActorWarmupCallback, HeldOutEvalCallback, RewardTermLogger, StepLimitCallback, TimeLimitCallback, VecCheckpointCallback
+
+    torch.set_num_threads(1)  # two cores: env workers and the learner share them
+    config.validate()
+    env_id = env_id or config.env
+    reward_name = reward or config.reward
+    out = Path(out_dir)
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    algo_cls = {"a2c": A2C, "td3": TD3}[config.algo]
+    hp = {k: _schedule(v) for k, v in config.hyperparams.items()}
+    gamma = float(hp.get("gamma", 0.99))
+    reward_cfg = RewardConfig(preset=reward_name, weights=dict(config.reward_weights), gamma=gamma)
+    reward_cfg.resolved()  # validate early
+
+    set_random_seed(seed)
+    train_kwargs = {**config.env_kwargs, **config.train_env_kwargs}
+    fns = [make_env_fn(env_id, seed * 1000, i, reward_cfg, train_kwargs, residual_scale=config.residual_scale, residual_gate=config.residual_gate,
+                       belly_push=config.baseline_belly_push) for i in range(config.n_envs)]
+    venv = SubprocVecEnv(fns, start_method="spawn") if config.vec_env == "subproc" and config.n_envs > 1 else DummyVecEnv(fns)
+    latest = _latest_checkpoint(out) if resume else None
+    if resume and latest is None:
+        print(f"no checkpoint in {out / 'checkpoints'}: starting a new run")
+    if config.normalize_obs:
+        saved_stats = checkpoint_files(out, latest[1])[1] if latest is not None else None
+        if saved_stats is not None and saved_stats.exists():
+            venv = VecNormalize.load(str(saved_stats), venv)
+            venv.training = True
+        else:
+            venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0, gamma=gamma)
+
+    correlation_steps = int(hp.pop("action_noise_correlation_steps", 1))
+    if "action_noise_sigma" in hp:
+        sigma = float(hp.pop("action_noise_sigma"))
+        hp["action_noise"] = make_action_noise(sigma, correlation_steps, size=venv.action_space.shape[0])
+    elif correlation_steps != 1:
+        raise ValueError("action_noise_correlation_steps needs action_noise_sigma")
+    policy_kwargs = hp.pop("policy_kwargs", {})
+    if config.mirror_augment:
+        from .mirror import MirroredNStepReplayBuffer, MirroredReplayBuffer
+
+        builder = venv.get_attr("builder", indices=[0])[0]
+        n_steps = int(hp.pop("n_steps", 1))  # SB3 ignores its own n_steps beside a custom buffer class
+        if n_steps > 1:
+            hp["replay_buffer_class"] = MirroredNStepReplayBuffer
+            hp["replay_buffer_kwargs"] = {"builder": builder, "n_steps": n_steps, "gamma": gamma}
+        else:
+            hp["replay_buffer_class"] = MirroredReplayBuffer
+            hp["replay_buffer_kwargs"] = {"builder": builder}
+    if latest is not None:
+        model = algo_cls.load(str(latest[0]), env=venv, device="cpu", tensorboard_log=str(out / "tb"))
+        rb = out / "checkpoints" / f"replay_buffer_{latest[1]}_steps.pkl"
+        if config.algo == "td3" and rb.exists():
+            model.load_replay_buffer(str(rb))
+        done = model.num_timesteps
+        print(f"resuming from {latest[0].name} at {done} steps")
+    else:
+        model = algo_cls(
+            "MlpPolicy", venv, seed=seed, device="cpu", verbose=0, tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **hp
+        )
+        done = 0
+        if config.zero_init_output:
+            zero_output_layer(model)
+    if config.pre_tanh_penalty:  # a hook is not saved with the model: add it to a resumed one too
+        add_pre_tanh_penalty(model, config.pre_tanh_penalty)
+    meta = {
+        "command": command,
+        "algo": config.algo,
+        "env": env_id,
+        "reward": reward_name,
+        "reward_weights": reward_cfg.resolved(),
+        "gamma": gamma,
+        "seed": seed,
+        "timesteps": timesteps,
+        "stop_at_step": stop_at_step,
+        "config": {k: (v if not callable(v) else str(v)) for k, v in config.__dict__.items()},
+        "versions": _versions(),
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
+    }
+    (out / "run.json").write_text(json.dumps(meta, indent=2, default=str))
+
+    callbacks = [
+        VecCheckpointCallback(config.checkpoint_every, out / "checkpoints", save_replay_buffer=config.algo == "td3"),
+        HeldOutEvalCallback(env_id, config.env_kwargs, config.eval_every, config.eval_episodes, config.eval_seed, out / "evaluations.json", config.residual_scale, config.residual_gate,
+                            config.baseline_belly_push),
+        RewardTermLogger(),
+    ]
+    if config.actor_warmup_steps:
+        callbacks.append(ActorWarmupCallback(config.actor_warmup_steps))
+    if config.max_minutes:
+        callbacks.append(TimeLimitCallback(config.max_minutes * 60.0))
+    if stop_at_step is not None:
+        callbacks.append(StepLimitCallback(stop_at_step))
+    t0 = time.time()
+    remaining = max(0, timesteps - done)
+    model.learn(remaining, callback=callbacks, reset_num_timesteps=latest is None, progress_bar=progress_bar, tb_log_name=config.algo)
+    wall = time.time() - t0
+    model.save(str(out / "final_model.zip"))
+    if isinstance(venv, VecNormalize):
+        venv.save(str(out / "final_vecnormalize.pkl"))
+    venv.close()
+    summary = {"timesteps": int(model.num_timesteps), "wall_seconds": round(wall, 1), "run_dir": str(out)}
+    meta.update(summary)
+    (out / "run.json").write_text(json.dumps(meta, indent=2, default=str))
+    from .plots import plot_learning_curve
+
+    if (out / "evaluations.json").exists():
+        plot_learning_curve(out / "evaluations.json", out / "learning_curve.png", title=f"{config.algo.upper()} {env_id} ({reward_name}, seed {seed})")
+    return summary
+
+
+def zero_output_layer(model) -> None:
+    """Zero the weights and bias of the layer that produces the action (the actor's
+    last Linear for TD3, with its target copy; the action net for A2C)."""
+    import torch
+
+    if hasattr(model, "actor"):  # TD3
+        layers = [m for m in model.actor.mu if isinstance(m, torch.nn.Linear)]
+        targets = [model.actor, model.actor_target]
+    else:  # A2C
+        layers = [model.policy.action_net]
+        targets = []
+    with torch.no_grad():
+        layers[-1].weight.zero_()
+        layers[-1].bias.zero_()
+    if targets:
+        targets[1].load_state_dict(targets[0].state_dict())
+
+
+def actor_pre_tanh(model, obs):
+    """A TD3 model's actor output before its final tanh, for a batch of (normalised) observations."""
+    return model.actor.mu[:-1](model.actor.extract_features(obs, model.actor.features_extractor))
+
+
+def add_pre_tanh_penalty(model, weight: float) -> None:
+    """Add ``weight * mean(u**2)`` to a TD3 model's actor loss, u the actor's output before its tanh.
+
+    Why before the tanh: a TD3 actor driven by a critic that is steeper in one direction
+    pushes u far into tanh's flat tails (median |u| 22 for the shipped TD3, 16 for a seed
+    of its config with a price on tanh(u); BENCHMARKS.md), where a price on the action itself,
+    tanh(u), has no gradient left to pull it back. A price on u keeps its pull there.
+    SB3's ``TD3.train`` builds the actor loss inline, so this adds the term's gradient,
+    2 * weight * u / u.numel(), with a hook on u instead of copying that method. Only the
+    actor loss back-propagates through the actor with gradients on (target actions and
+    rollouts run under no_grad), so nothing else sees the term. The hook also logs mean |u|
+    as train/pre_tanh_abs; SB3's train/actor_loss stays -Q alone.
+    """
+    import torch
+
+    squash = model.actor.mu[-1]
+    if not isinstance(squash, torch.nn.Tanh):
+        raise TypeError(f"expected the TD3 actor to end in a Tanh, got {type(squash).__name__}")
+
+    def on_forward(module, inputs, output) -> None:
+        u = inputs[0]
+        if not (torch.is_grad_enabled() and u.requires_grad):
+            return
+        pull = (2.0 * weight / u.numel()) * u.detach()
+        u.register_hook(lambda grad: grad + pull)
+        logger = getattr(model, "_logger", None)  # set by learn(); absent on a bare model
+        if logger is not None:
+            logger.record_mean("train/pre_tanh_abs", float(u.detach().abs().mean()))
+
+    squash.register_forward_hook(on_forward)
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {}
+    for pkg in ("stable-baselines3", "torch", "gymnasium", "pybullet", "numpy"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = None
+    out["flipperctl_commit"] = _git_commit()
+    return out
+
+
+def _git_commit() -> str | None:
+    """The source checkout's commit (with '+changes' when the tree is dirty), else None."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("+changes" if dirty else "")
