@@ -1,13 +1,16 @@
 """Domain randomisation as declarative named terms (Isaac Lab's EventTerm habit).
 
-Each term is a small function that draws its value from the environment's RNG
-within the range the config gives it and writes it into an EpisodeSample.  A
-term whose range is a single point has no effect beyond that value; with
+A term draws values from the environment's RNG within the range the config
+gives it and writes them into an EpisodeSample.  Terms come in a few families,
+each built by one small constructor: a scale or value of the dynamics, a value
+of the episode, a scale of sensor noise, a bias of random direction.  A term
+whose range is a single point has no effect beyond that value; with
 randomisation disabled every term sits at its nominal value.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -29,122 +32,82 @@ class EpisodeSample:
     control_jitter: float = 0.0  # probability per control period
     terrain_scale: float = 1.0
     sensors: SensorConfig = field(default_factory=SensorConfig)
-    values: dict[str, float] = field(default_factory=dict)  # every term's drawn value, for logs
+    values: dict[str, float] = field(default_factory=dict)  # every term's first drawn value, for logs
 
 
-Term = Callable[[EpisodeSample, np.random.Generator, tuple[float, float]], float]
+Apply = Callable[[EpisodeSample, tuple[float, ...], np.random.Generator], None]
 
 
-def _u(rng: np.random.Generator, r: tuple[float, float]) -> float:
-    # Draws even for a single-point range: every config consumes the same numbers, so a
-    # seed gives the same course under nominal and under shifted dynamics.
-    return float(rng.uniform(r[0], r[1]))
+@dataclass(frozen=True)
+class Term:
+    """One randomisation term: how many values it draws from its range, and where they go."""
+
+    apply: Apply
+    draws: int = 1
+
+    def sample(self, s: EpisodeSample, rng: np.random.Generator, r: tuple[float, float]) -> float:
+        # Draws even for a single-point range: every config consumes the same numbers, so a
+        # seed gives the same course under nominal and under shifted dynamics.
+        values = tuple(float(rng.uniform(r[0], r[1])) for _ in range(self.draws))
+        self.apply(s, values, rng)
+        return values[0]
 
 
-def mass(s: EpisodeSample, rng, r) -> float:
-    s.dynamics.mass_scale = v = _u(rng, r)
-    return v
+def dynamics(attr: str) -> Term:
+    """A DynamicsSample field set to the drawn value."""
+    return Term(lambda s, v, rng: setattr(s.dynamics, attr, v[0]))
 
 
-def com(s: EpisodeSample, rng, r) -> float:
-    dx, dy = _u(rng, r), _u(rng, r)
-    s.dynamics.com_offset = (round(dx, 3), round(dy, 3))
-    return dx
+def episode(attr: str) -> Term:
+    """An EpisodeSample field set to the drawn value."""
+    return Term(lambda s, v, rng: setattr(s, attr, v[0]))
 
 
-def inertia(s: EpisodeSample, rng, r) -> float:
-    s.dynamics.inertia_scale = v = _u(rng, r)
-    return v
+def noise_scale(*attrs: str, cap: float = math.inf) -> Term:
+    """SensorNoise levels multiplied by the drawn value (a probability is capped at 1)."""
+
+    def apply(s: EpisodeSample, v: tuple[float, ...], rng: np.random.Generator) -> None:
+        for a in attrs:
+            setattr(s.noise, a, min(cap, getattr(s.noise, a) * v[0]))
+
+    return Term(apply)
 
 
-def ground_friction(s: EpisodeSample, rng, r) -> float:
-    s.dynamics.ground_friction = v = _u(rng, r)
-    return v
+def bias(*attrs: str) -> Term:
+    """SensorNoise biases of random direction per axis, up to the drawn scale of the
+    configured bias; the directions are drawn after the scale, one attribute at a time."""
+
+    def apply(s: EpisodeSample, v: tuple[float, ...], rng: np.random.Generator) -> None:
+        for a in attrs:
+            setattr(s.noise, a, rng.uniform(-1.0, 1.0, 3) * v[0] * getattr(s.sensors, a))
+
+    return Term(apply)
 
 
-def track_traction(s: EpisodeSample, rng, r) -> float:
-    s.dynamics.track_traction = v = _u(rng, r)
-    return v
-
-
-def flipper_strength(s: EpisodeSample, rng, r) -> float:
-    s.dynamics.flipper_strength = v = _u(rng, r)
-    return v
-
-
-def compliance(s: EpisodeSample, rng, r) -> float:
-    s.compliance_scale = v = _u(rng, r)
-    return v
-
-
-def latency(s: EpisodeSample, rng, r) -> float:
-    s.latency = v = _u(rng, r)
-    return v
-
-
-def control_jitter(s: EpisodeSample, rng, r) -> float:
-    s.control_jitter = v = _u(rng, r)
-    return v
-
-
-def imu_noise(s: EpisodeSample, rng, r) -> float:
-    v = _u(rng, r)
-    s.noise.gyro_noise *= v
-    s.noise.accel_noise *= v
-    s.noise.orientation_noise *= v
-    return v
-
-
-def imu_bias(s: EpisodeSample, rng, r) -> float:
-    v = _u(rng, r)
-    s.noise.gyro_bias = rng.uniform(-1.0, 1.0, 3) * v * s.sensors.gyro_bias
-    s.noise.accel_bias = rng.uniform(-1.0, 1.0, 3) * v * s.sensors.accel_bias
-    return v
-
-
-def encoder_noise(s: EpisodeSample, rng, r) -> float:
-    v = _u(rng, r)
-    s.noise.encoder_noise *= v
-    s.noise.torque_noise *= v
-    s.noise.track_speed_noise *= v
-    return v
-
-
-def heightmap_noise(s: EpisodeSample, rng, r) -> float:
-    v = _u(rng, r)
-    s.noise.heightmap_noise *= v
-    return v
-
-
-def heightmap_dropout(s: EpisodeSample, rng, r) -> float:
-    v = _u(rng, r)
-    s.noise.heightmap_dropout = min(1.0, s.noise.heightmap_dropout * v)
-    return v
-
-
-def terrain(s: EpisodeSample, rng, r) -> float:
-    s.terrain_scale = v = _u(rng, r)
-    return v
+def _com_offset(s: EpisodeSample, v: tuple[float, ...], rng: np.random.Generator) -> None:
+    # Rounded to the mm: the offset is written into the URDF the episode loads.
+    s.dynamics.com_offset = (round(v[0], 3), round(v[1], 3))
 
 
 TERMS: dict[str, Term] = {
-    "mass": mass,
-    "com": com,
-    "inertia": inertia,
-    "ground_friction": ground_friction,
-    "track_traction": track_traction,
-    "flipper_strength": flipper_strength,
-    "compliance": compliance,
-    "latency": latency,
-    "control_jitter": control_jitter,
-    "imu_noise": imu_noise,
-    "imu_bias": imu_bias,
-    "encoder_noise": encoder_noise,
-    "heightmap_noise": heightmap_noise,
-    "heightmap_dropout": heightmap_dropout,
-    "terrain": terrain,
+    "mass": dynamics("mass_scale"),
+    "com": Term(_com_offset, draws=2),  # x then y
+    "inertia": dynamics("inertia_scale"),
+    "ground_friction": dynamics("ground_friction"),
+    "track_traction": dynamics("track_traction"),
+    "flipper_strength": dynamics("flipper_strength"),
+    "compliance": episode("compliance_scale"),
+    "latency": episode("latency"),
+    "control_jitter": episode("control_jitter"),
+    "imu_noise": noise_scale("gyro_noise", "accel_noise", "orientation_noise"),
+    "imu_bias": bias("gyro_bias", "accel_bias"),
+    "encoder_noise": noise_scale("encoder_noise", "torque_noise", "track_speed_noise"),
+    "heightmap_noise": noise_scale("heightmap_noise"),
+    "heightmap_dropout": noise_scale("heightmap_dropout", cap=1.0),
+    "terrain": episode("terrain_scale"),
 }
 assert set(TERMS) == set(DEFAULT_RANDOMIZATION)
+
 
 def sample_episode(config: RandomizationConfig, sensors: SensorConfig, rng: np.random.Generator) -> EpisodeSample:
     """Draw one episode's parameters; all randomness comes from ``rng``."""
@@ -152,6 +115,5 @@ def sample_episode(config: RandomizationConfig, sensors: SensorConfig, rng: np.r
     if not config.enabled:
         return s
     for name in DEFAULT_RANDOMIZATION:  # fixed order: the same seed gives the same draws
-        rng_range = config.terms.get(name, DEFAULT_RANDOMIZATION[name])
-        s.values[name] = TERMS[name](s, rng, rng_range)
+        s.values[name] = TERMS[name].sample(s, rng, config.terms.get(name, DEFAULT_RANDOMIZATION[name]))
     return s
