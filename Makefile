@@ -22,10 +22,10 @@ demo: $(STAMP)
 	$(VENV)/bin/flipper demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto
 
 test-all: $(STAMP)
-	$(PY) -m pytest -q -m "slow or not slow"
+	$(PY) -m pytest -q -n auto -m "slow or not slow"
 
 bench: $(STAMP)
 	$(VENV)/bin/flipper bench sim --json

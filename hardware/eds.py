@@ -62,7 +62,7 @@ def _header(filename: str, product: str, product_number: int, n_rx: int, n_tx: i
     return (
         f"[FileInfo]\nFileName={filename}\nFileVersion=1\nFileRevision=0\nEDSVersion=4.0\n"
         f"Description={product} (flipperctl; what the virtual device implements)\n"
-        "CreationTime=12:00PM\nCreationDate=01-01-2025\nCreatedBy=flipperctl tools/make_eds.py\n\n"
+        "CreationTime=12:00PM\nCreationDate=01-01-2025\nCreatedBy=flipperctl hardware/eds.py\n\n"
         f"[DeviceInfo]\nVendorName=flipperctl\nVendorNumber=0x00000000\nProductName={product}\n"
         f"ProductNumber=0x{product_number:08X}\nRevisionNumber=0x00000001\nOrderCode=\n"
         "BaudRate_10=0\nBaudRate_20=0\nBaudRate_50=0\nBaudRate_125=1\nBaudRate_250=1\nBaudRate_500=1\nBaudRate_800=0\nBaudRate_1000=1\n"

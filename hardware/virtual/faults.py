@@ -33,7 +33,7 @@ DIRECTIONS = ("to_controller", "to_devices", "both")
 @dataclass
 class FaultSpec:
     drop: float = 0.0  # probability per frame
-    delay: float = 0.0  # s added to every frame (at most 0.05 is what the issue asks for)
+    delay: float = 0.0  # s added to every frame (the fault matrix goes up to 0.05)
     duplicate: float = 0.0  # probability a frame is sent twice
     reorder: float = 0.0  # probability a frame is held back and sent after the next one
     corrupt: float = 0.0  # probability one payload byte is flipped

@@ -32,7 +32,7 @@ def make_action_noise(sigma: float, correlation_steps: int = 1, size: int = 5) -
     makes a deviation persist for about that many steps. Why: the flippers
     low-pass their commands, so a residual policy's white noise averages out
     before it moves the robot, while a persistent offset changes how an obstacle
-    is taken (tools/headroom: constant offsets of the baseline cross episodes it fails).
+    is taken (constant offsets of the baseline cross episodes it fails).
     """
     if sigma < 0:
         raise ValueError(f"action_noise_sigma must be >= 0; got {sigma}")

@@ -4,8 +4,8 @@ The robot, its sensors and the rewards are left-right symmetric, so every transi
 has a mirror image that is just as real: the world reflected (y -> -y), the left and
 right flippers swapped (onboard.ObservationBuilder.mirror, ActionMapping.mirror).
 Storing both doubles what each simulated step teaches and gives the critic and actor
-no reason to treat a symmetric flight of stairs asymmetrically (the sixth session's
-TD3s did).  The buffer stores raw observations (SB3 normalises them on sampling when
+no reason to treat a symmetric flight of stairs asymmetrically (TD3 trained without it
+does).  The buffer stores raw observations (SB3 normalises them on sampling when
 VecNormalize is used), and mirroring acts on raw observations.
 
 With n-step returns (MirroredNStepReplayBuffer) a sample sums the rewards of the rows

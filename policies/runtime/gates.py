@@ -4,8 +4,8 @@ action = clip(baseline(obs) + scale * network(obs), -1, 1) where the gate is ope
 clip(baseline(obs), -1, 1) where it is shut (policies.residual; the runtime computes the same).
 
 ``stairs_up`` shuts on a flight of stairs up (BaselineController.stairs_up_ahead): the hand-made
-rules climb flights more often than every learned correction trained so far (BENCHMARKS.md,
-"A residual handed back to the baseline on stairs").  numpy only, like the runtime.
+rules climb flights of stairs up more often than the learned corrections do.  numpy only, like
+the runtime.
 """
 
 from __future__ import annotations

@@ -1,9 +1,11 @@
-"""The policy path over CAN frames only, on the simulator-backed virtual robot (issue 5).
+"""The policy path over CAN frames only, on the simulator-backed virtual robot.
 
 A fast subset: end to end on a few seeds, the main faults.  The full matrix is
-tools/fault_matrix.py and the 60-seed agreement tools/agreement.py (results in
+integration/fault_matrix.py and the agreement study integration/agreement.py (results in
 BENCHMARKS.md).
 """
+
+import sys
 
 import numpy as np
 import pytest
@@ -159,7 +161,7 @@ def _slow_policy_failures(rec: dict) -> list:
     failed = [name for name, ok in checks.items() if not ok]
     if failed:
         # What the receive path saw: a TPDO that stopped coming, was dropped as implausible or
-        # made a listener raise (a stale TPDO2 with a fresh TPDO1 was seen once in CI).
+        # made a listener raise (a stale TPDO2 with a fresh TPDO1 is one way this fails).
         return [failed, report["safety"]["events"], report["implausible_tpdos"], rec["frames_final"], timing]
     return []
 
@@ -190,7 +192,15 @@ def test_a_slow_policy_in_a_thread_of_the_cycle_stalls_it_and_the_rate_check_see
 
     cfg = HardwareConfig()
     cfg = dataclasses.replace(cfg, timing=dataclasses.replace(cfg.timing, policy_runner="thread"))
-    rec = run_over_can(POLICY, "flat", 0.0, 0, max_seconds=3.0, policy_wrapper=lambda p: SlowPolicy(p, 0.06), realtime=True, hardware_config=cfg)
+    # How often a busy thread hands the GIL over depends on the machine's load (on a loaded
+    # machine the cycle thread got it back every few ms and kept its rate); a 50 ms switch
+    # interval makes the starvation the same on any machine.
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(0.05)
+    try:
+        rec = run_over_can(POLICY, "flat", 0.0, 0, max_seconds=3.0, policy_wrapper=lambda p: SlowPolicy(p, 0.06), realtime=True, hardware_config=cfg)
+    finally:
+        sys.setswitchinterval(interval)
     assert not _cycle_kept_its_rate(rec["report"]["timing"]), rec["report"]["timing"]
 
 
@@ -203,10 +213,10 @@ def test_the_timing_report_covers_the_drive_loop_only():
 
 
 def test_a_full_collection_in_the_drive_loop_scans_only_what_the_loop_allocated():
-    # The CI failure of session 11: front_left raised EMCY 0x8130 after 12 of 100 cycles, its
-    # consumer having seen no controller heartbeat for 250 ms. An automatic full collection of
-    # the test process's heap stops every thread that long (with 1e6 more objects: 360-650 ms,
-    # tools/gc_pause.py). The controller freezes what is alive at configure(), so it is never scanned.
+    # Without the freeze, front_left raises EMCY 0x8130 after a few cycles, its consumer having
+    # seen no controller heartbeat for 250 ms: an automatic full collection of the test
+    # process's heap stops every thread that long (with 1e6 more objects: 360-650 ms,
+    # integration/gc_benchmark.py). The controller freezes what is alive at configure(), so it is never scanned.
     import gc
 
     ballast = [[i, (i,)] for i in range(300_000)]  # alive before configure, like modules and weights

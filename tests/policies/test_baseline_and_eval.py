@@ -1,4 +1,4 @@
-"""The baseline controller and the evaluation suite runner (issue 3, sections 2 and 4)."""
+"""The baseline controller and the evaluation suite runner."""
 
 import json
 
@@ -332,8 +332,7 @@ def test_belly_push_rule_reads_the_terrain_at_the_belly_and_pushes_that_end_up()
 
 
 def test_belly_push_rule_drives_off_a_block_the_plain_baseline_high_centres_on():
-    # Rough ground, training randomisation, a seed no suite uses (66009; the probe in
-    # docs/candidates/eighteenth): the plain baseline stalls with the rear of its belly on the
+    # Rough ground, training randomisation, a seed no suite uses (66009): the plain baseline stalls with the rear of its belly on the
     # last blocks, nose up, tracks in the air; pushing the rear flippers down drives it off.
     from flipperctl.policies.learning.evaluation import make_eval_env
 

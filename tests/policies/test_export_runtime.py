@@ -1,4 +1,4 @@
-"""Safe export and the numpy inference runtime (issue 3, section 5)."""
+"""Safe export and the numpy inference runtime."""
 
 import json
 import pickle
@@ -218,7 +218,7 @@ def test_gated_residual_policy_acts_as_the_baseline_on_stairs_up_and_as_before_e
 
     (root / "gate_run.json").write_text(json.dumps({"algo": "td3", "config": {"residual_scale": 0.5, "residual_gate": "stairs_up"}}))
     assert load_policy(export_model(root / "td3.zip", tmp_path / "trained_gated", root / "td3_vn.pkl", root / "gate_run.json")).residual_gate == "stairs_up"
-    # Or given at export (tools/ship_policy --residual-gate): the same metadata as the re-export's.
+    # Or given at export (policies.learning.shipping --residual-gate): the same metadata as the re-export's.
     direct = load_policy(export_model(root / "td3.zip", tmp_path / "direct", root / "td3_vn.pkl", root / "res_run.json", residual_gate="stairs_up"))
     assert direct.residual_gate == "stairs_up" and direct.meta["network"] == gated.meta["network"]
     with pytest.raises(ValueError, match="not a residual"):

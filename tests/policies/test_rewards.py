@@ -1,4 +1,4 @@
-"""Reward terms and potential-based shaping (issue 3, section 1)."""
+"""Reward terms and potential-based shaping."""
 
 import numpy as np
 import pytest
