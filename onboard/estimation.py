@@ -3,7 +3,7 @@
 They run once per control period (20 Hz by default) on the latest sensor
 reading: cheap enough for training throughput and the same cadence on both
 sides.  One filter covers all four flippers (8 states) rather than four
-filters, as DESIGN.md section 2 asks.
+filters: one predict/update per period instead of four.
 """
 
 from __future__ import annotations

@@ -5,14 +5,13 @@ policies and the hardware layer read joint names, order, limits and units from
 this module.
 
 Source of the default numbers: the public TRADR / NIFTi robot description
-(BlueBotics Absolem platform as used in the EU TRADR project; dimensions as
-collected in ../shared/DESIGN.md, section 3): body collision box about
+(BlueBotics Absolem platform as used in the EU TRADR project): body collision box about
 0.50 x 0.24 x 0.14 m, track centres at y = +-0.1985 m, tracks about 0.68 m long
 with end wheels of radius 0.09 m at x = +-0.25 m, flippers of 0.35 m pivoting on
 those wheel axes with a 0.03 m tip wheel, 0.05 m wide and 0.75 kg each, total
 mass 30-38 kg, track speed up to 0.4 m/s, turning 0.5 rad/s, flipper speed
-about 0.8 rad/s.  Values marked "assumed" below are not in that description and
-were chosen to be physically plausible for a robot of this class.
+about 0.8 rad/s.  Values marked "assumed" below are not in that description; they are
+physically plausible for a robot of this class.
 
 Units: SI throughout (m, kg, s, rad, N m).  Frames: the base frame has its
 origin midway between the four wheel axes, at axle height; +x forward, +y left,

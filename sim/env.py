@@ -7,7 +7,7 @@ physics -> raw sensors -> filters (onboard.StateEstimator) -> observation
 (onboard.ObservationBuilder).  The forward speed is the task's, as an operator
 would command it, with a heading hold on the IMU yaw.
 
-The reward returned here is simple progress; policies/rewards.py wraps the
+The reward returned here is simple progress; policies/learning/rewards.py wraps the
 environment with the named, weighted reward terms, reading the quantities
 this environment reports in ``info``.
 """

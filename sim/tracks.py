@@ -56,11 +56,11 @@ class TractionParams:
     # The main tracks collide as road wheels plus a bridge box 5 mm shy of them (robot/urdf.py),
     # so a stair nosing under a track meets a wheel's curve up to ~20 deg off its bottom, and the
     # engine's normal there leans along the track and holds the robot on the stairs while its
-    # belts slip (BENCHMARKS.md, "Why robots stall on stairs"). A real belt is flat between its
-    # wheels: with flat_belt_normals, a contact on a main track's bottom or top run takes the
-    # track's own normal, for the traction's directions and for the normal force (the engine's
-    # lean is cancelled by an equal and opposite force). Off by default: every shipped policy
-    # and figure was measured without it.
+    # belts slip (docs/track_model.md, "Limits"). A real belt is flat between its wheels: with
+    # flat_belt_normals, a contact on a main track's bottom or top run takes the track's own
+    # normal, for the traction's directions and for the normal force (the engine's lean is
+    # cancelled by an equal and opposite force). Off by default: the shipped policies were
+    # trained and evaluated without it, and their figures hold only for that simulator.
     flat_belt_normals: bool = False
 
 

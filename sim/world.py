@@ -311,8 +311,8 @@ class TrackedRobotSim:
     def contact_normals(self) -> tuple[np.ndarray, np.ndarray]:
         """The robot's contacts with the terrain now: unit normals into the robot (k x 3) and normal forces (k, N).
 
-        A diagnostic (tools/stairs_stall.py): where the engine's normals lean off a belt's
-        own normal, the normal forces push along the belt.
+        For diagnosing traction: where the engine's normals lean off a belt's own normal,
+        the normal forces push along the belt (docs/track_model.md, "Limits").
         """
         cts = [ct for ct in p.getContactPoints(bodyA=self.robot_id, physicsClientId=self.client) if ct[9] > 0.0]
         normals = np.array([ct[7] for ct in cts], dtype=float).reshape(-1, 3)  # normalOnB: from the ground into the robot

@@ -1,4 +1,4 @@
-"""robot/: one description, a URDF generated from it, loaded by pybullet (issue 2, section 2)."""
+"""robot/: one description, a URDF generated from it, loaded by pybullet."""
 
 import dataclasses
 

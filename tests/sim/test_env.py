@@ -1,4 +1,4 @@
-"""Gymnasium environments: registration, API checks, seeding, observations (issue 2, section 3)."""
+"""Gymnasium environments: registration, API checks, seeding, observations."""
 
 import gymnasium as gym
 import numpy as np

@@ -1,4 +1,4 @@
-"""Tracks and flippers behave like the real robot's (issue 2, section 3)."""
+"""Tracks and flippers behave like the real robot's: speed, turning, climbing, tipping, compliance."""
 
 import math
 
@@ -120,7 +120,7 @@ def test_climbs_a_33_degree_ramp_with_front_flippers_up(world):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="known defect (BENCHMARKS.md, 'Why robots stall on stairs'): a nosing under a main track meets "
+    reason="known limit (docs/track_model.md, 'Limits'): a nosing under a main track meets "
     "a road wheel's curve (the bridge box is 5 mm shy of the wheels), where the engine's normal leans up to "
     "~20 deg off the belt's and holds the robot while its belts slip, so the posture that climbs a 33 deg "
     "ramp stops halfway up 33 deg stairs. traction.flat_belt_normals fixes it (next test); it is off by default",
