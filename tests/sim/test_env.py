@@ -1,5 +1,7 @@
 """Gymnasium environments: registration, API checks, seeding, observations."""
 
+from contextlib import closing
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -14,18 +16,14 @@ from flipperctl.sim.env import FlipperEnv
 def test_every_registered_id_passes_both_env_checkers(env_id):
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-    env = gym.make(env_id)
-    try:
+    with closing(gym.make(env_id)) as env:
         gym_check_env(env.unwrapped, skip_render_check=True)
         sb3_check_env(env.unwrapped, warn=False)
         assert env.spec.max_episode_steps == 1200
-    finally:
-        env.close()
 
 
 def _rollout(seed, steps=60, **kw):
-    env = FlipperEnv(**kw)
-    try:
+    with closing(FlipperEnv(**kw)) as env:
         obs, info = env.reset(seed=seed)
         out = [obs]
         rng = np.random.default_rng(123)
@@ -36,8 +34,6 @@ def _rollout(seed, steps=60, **kw):
             if term or trunc:
                 break
         return out, info
-    finally:
-        env.close()
 
 
 def test_same_seed_reproduces_the_same_episode_exactly():
@@ -51,24 +47,20 @@ def test_same_seed_reproduces_the_same_episode_exactly():
 
 
 def test_randomisation_draws_every_term_from_the_env_rng():
-    env = FlipperEnv()
-    try:
+    with closing(FlipperEnv()) as env:
         _, i1 = env.reset(seed=3)
         _, i2 = env.reset(seed=3)
         _, i3 = env.reset(seed=4)
         assert set(i1["randomization"]) == set(env.config.randomization.terms)
         assert i1["randomization"] == i2["randomization"]
         assert i1["randomization"] != i3["randomization"]
-    finally:
-        env.close()
 
 
 def test_each_episode_loads_its_own_centre_of_mass_whatever_ran_before():
     # pybullet caches URDFs by path: a regression here freezes the COM at the first episode.
     import pybullet as p
 
-    env = FlipperEnv()
-    try:
+    with closing(FlipperEnv()) as env:
         w = env.world
         seen = []
         for seed in (3, 4, 5):
@@ -79,19 +71,14 @@ def test_each_episode_loads_its_own_centre_of_mass_whatever_ran_before():
         assert not np.allclose(offsets[0], offsets[1])  # the draws differ, so the test can fail
         for (com, off), (com0, off0) in zip(seen[1:], seen[:1] * 2):
             np.testing.assert_allclose(com - com0, off - off0, atol=1e-9)
-    finally:
-        env.close()
 
 
 def test_noise_seed_keeps_the_episode_and_resamples_only_the_noise():
-    env = FlipperEnv(terrain="mixed")
-    try:
+    with closing(FlipperEnv(terrain="mixed")) as env:
         o1, i1 = env.reset(seed=5)
         o2, i2 = env.reset(seed=5, options={"noise_seed": 1})
         o3, i3 = env.reset(seed=5, options={"noise_seed": 1})
         o4, _ = env.reset(seed=5, options={"noise_seed": 2})
-    finally:
-        env.close()
     assert i1["randomization"] == i2["randomization"] and i1["terrain"] == i2["terrain"]
     assert i1["speed_command"] == i2["speed_command"] and i1["goal_x"] == i2["goal_x"]
     np.testing.assert_array_equal(o2, o3)
@@ -101,33 +88,24 @@ def test_noise_seed_keeps_the_episode_and_resamples_only_the_noise():
 def test_fixed_dynamics_keep_the_course_a_seed_gives():
     # The shifted suite fixes terms to single values; the sim-to-real gap compares the same courses.
     fixed = {"randomization": {"terms": {"mass": [1.3, 1.3], "latency": [0.06, 0.06], "imu_noise": [3.0, 3.0]}}}
-    a, b = FlipperEnv(terrain="mixed"), FlipperEnv(terrain="mixed", config=fixed)
-    try:
+    with closing(FlipperEnv(terrain="mixed")) as a, closing(FlipperEnv(terrain="mixed", config=fixed)) as b:
         for seed in (1, 2):
             _, ia = a.reset(seed=seed)
             _, ib = b.reset(seed=seed)
             assert (ia["terrain"], ia["difficulty"], ia["goal_x"], ia["speed_command"]) == (ib["terrain"], ib["difficulty"], ib["goal_x"], ib["speed_command"])
             np.testing.assert_array_equal(np.asarray(a.course.boxes, dtype=object), np.asarray(b.course.boxes, dtype=object))
             assert ib["randomization"]["mass"] == 1.3 and ia["randomization"]["mass"] != 1.3
-    finally:
-        a.close()
-        b.close()
 
 
 def test_randomisation_off_gives_nominal_values():
-    env = FlipperEnv(randomize=False)
-    try:
+    with closing(FlipperEnv(randomize=False)) as env:
         _, info = env.reset(seed=1)
         assert info["randomization"] == {}
         assert env.sample.dynamics.mass_scale == 1.0 and env.sample.latency == 0.0
-    finally:
-        env.close()
 
 
 def test_heightmap_sees_a_step_ahead_and_blind_option_drops_it():
-    env = FlipperEnv(terrain="step_up", difficulty=1.0, randomize=False)
-    blind = FlipperEnv(terrain="step_up", blind=True)
-    try:
+    with closing(FlipperEnv(terrain="step_up", difficulty=1.0, randomize=False)) as env, closing(FlipperEnv(terrain="step_up", blind=True)) as blind:
         obs, info = env.reset(seed=0)
         while info.get("x", 0.0) < 0.8:  # drive up to the step (it starts at x = 1.8 m)
             obs, _, _, _, info = env.step(np.zeros(5, dtype=np.float32))
@@ -138,21 +116,15 @@ def test_heightmap_sees_a_step_ahead_and_blind_option_drops_it():
         assert np.median(hm[-2:]) > 0.3
         assert "heightmap" not in blind.builder.slices
         assert blind.observation_space.shape[0] == env.observation_space.shape[0] - hm.size
-    finally:
-        env.close()
-        blind.close()
 
 
 def test_nan_action_is_held_like_on_the_robot():
-    env = FlipperEnv(randomize=False)
-    try:
+    with closing(FlipperEnv(randomize=False)) as env:
         env.reset(seed=0)
         env.step(np.full(5, 0.5, dtype=np.float32))
         _, _, _, _, info = env.step(np.full(5, np.nan, dtype=np.float32))
         assert info["invalid_action"]
         np.testing.assert_allclose(env.trajectory.target, env.mapping.to_command(np.full(5, 0.5)).targets)
-    finally:
-        env.close()
 
 
 def test_render_and_episode_recorder_write_an_mp4(tmp_path):
@@ -160,15 +132,12 @@ def test_render_and_episode_recorder_write_an_mp4(tmp_path):
 
     from flipperctl.sim.recorder import EpisodeRecorder
 
-    env = EpisodeRecorder(FlipperEnv(terrain="flat", render_mode="rgb_array"), tmp_path, frame_skip=5)
-    try:
+    with closing(EpisodeRecorder(FlipperEnv(terrain="flat", render_mode="rgb_array"), tmp_path, frame_skip=5)) as env:
         env.reset(seed=0)
         frame = env.render()
         assert frame.ndim == 3 and frame.shape[2] == 3 and frame.std() > 5
         for _ in range(20):
             env.step(np.zeros(5, dtype=np.float32))
-    finally:
-        env.close()
     assert env.written and env.written[0].stat().st_size > 1000
     cap = cv2.VideoCapture(str(env.written[0]))
     assert cap.isOpened() and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) >= 4
@@ -178,15 +147,12 @@ def test_render_and_episode_recorder_write_an_mp4(tmp_path):
 def test_success_flag_is_in_every_step_info_for_monitor_on_truncation():
     from stable_baselines3.common.monitor import Monitor
 
-    env = Monitor(gym.make("Flipper-Flat-v0", max_episode_steps=5), info_keywords=("is_success",))
-    try:
+    with closing(Monitor(gym.make("Flipper-Flat-v0", max_episode_steps=5), info_keywords=("is_success",))) as env:
         env.reset(seed=0)
         for _ in range(5):
             _, _, term, trunc, info = env.step(np.zeros(5, dtype=np.float32))
         assert trunc and not term
         assert info["episode"]["is_success"] is False
-    finally:
-        env.close()
 
 
 def _box_surface_heights(boxes, xy: np.ndarray, top: float = 4.0) -> np.ndarray:
@@ -231,8 +197,7 @@ def test_heightmap_rays_in_the_terrain_only_client_match_the_physics_world():
 
     rng = np.random.default_rng(0)
     for terrain in TERRAIN_FAMILIES:
-        env = FlipperEnv(terrain=terrain)
-        try:
+        with closing(FlipperEnv(terrain=terrain)) as env:
             for seed in (0, 1):
                 env.reset(seed=seed)
                 w = env.world
@@ -245,8 +210,6 @@ def test_heightmap_rays_in_the_terrain_only_client_match_the_physics_world():
                 np.testing.assert_allclose(mesh, exact, rtol=0, atol=1e-9, err_msg=f"{terrain} seed {seed}")
                 assert np.array_equal(np.isnan(boxes), np.isnan(exact))
                 assert np.mean(np.abs(boxes - exact) <= 1e-5) > 0.99, (terrain, seed)
-        finally:
-            env.close()
 
 
 def test_the_mirrored_command_from_the_mirrored_start_gives_the_mirrored_observations():
@@ -258,15 +221,12 @@ def test_the_mirrored_command_from_the_mirrored_start_gives_the_mirrored_observa
     action = np.array([-1.0, 0.2, 0.5, -0.3, 0.4], np.float32)
 
     def run(flippers, a):
-        env = FlipperEnv(config={"sensors": quiet}, terrain="flat", randomize=False)
-        try:
+        with closing(FlipperEnv(config={"sensors": quiet}, terrain="flat", randomize=False)) as env:
             obs, _ = env.reset(seed=1, options={"flippers": flippers})
             out = [obs]
             for _ in range(40):
                 out.append(env.step(a)[0])
             return np.array(out), env.builder, env.mapping
-        finally:
-            env.close()
 
     left, builder, mapping = run(start, action)
     right, _, _ = run(start[[1, 0, 3, 2]], mapping.mirror(action))

@@ -5,6 +5,8 @@ these seeds; the shipped policies' evaluation figures depend on them, so a chang
 to how the terms are written must not change a single draw.
 """
 
+from contextlib import closing
+
 import numpy as np
 import pytest
 
@@ -148,22 +150,7 @@ RECORDED_SAMPLES = {'default/0': {'compliance_scale': 1.0458993121967997,
                           'terrain': 0.9320424067715689,
                           'track_traction': 1.0373553445396262}}}
 
-RECORDED_RESETS = {0: {'com': -0.013812797174167779,
-     'compliance': 1.0458993121967997,
-     'control_jitter': 0.09350724237877683,
-     'encoder_noise': 0.7997118905373848,
-     'flipper_strength': 1.042654310306872,
-     'ground_friction': 1.103317559800068,
-     'heightmap_dropout': 0.0849590134363889,
-     'heightmap_noise': 1.1340308317964878,
-     'imu_bias': 0.002738500170148095,
-     'imu_noise': 1.3158535541215322,
-     'inertia': 0.7099165813171174,
-     'latency': 0.026308749743962682,
-     'mass': 1.027392337464291,
-     'terrain': 0.9248566552999128,
-     'track_traction': 1.0412755577277721},
- 3: {'com': -0.015791369604234017,
+RECORDED_RESETS = {3: {'com': -0.015791369604234017,
      'compliance': 0.9319477829274158,
      'control_jitter': 0.011367201992140342,
      'encoder_noise': 1.1962159966701553,
@@ -217,13 +204,13 @@ def test_sample_episode_gives_the_recorded_values(key):
 
 
 def test_env_reset_gives_the_recorded_randomisation():
-    env = FlipperEnv()
-    try:
+    with closing(FlipperEnv()) as env:
         for seed, values in RECORDED_RESETS.items():
             _, info = env.reset(seed=seed)
             assert info["randomization"] == values, seed
-    finally:
-        env.close()
+        # The episode's parameters are the first draws of the seed's stream.
+        _, info = env.reset(seed=0)
+        assert info["randomization"] == RECORDED_SAMPLES["default/0"]["values"]
 
 
 def test_a_single_point_range_fixes_the_value_and_keeps_the_other_draws():
