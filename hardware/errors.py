@@ -6,17 +6,16 @@ caller can catch one type; the subclasses say which boundary failed.
 
 from __future__ import annotations
 
+from ..onboard.schema import ConfigError
+
 
 class HardwareError(Exception):
     """Base class of every error raised on purpose by flipperctl.hardware."""
 
 
-class HardwareConfigError(HardwareError, ValueError):
-    """A configuration value is invalid; the message names the field (``bus.bitrate`` ...)."""
-
-    def __init__(self, field: str, message: str) -> None:
-        super().__init__(f"{field}: {message}")
-        self.field = field
+class HardwareConfigError(HardwareError, ConfigError):
+    """A configuration value is invalid; the message names the field (``bus.bitrate`` ...) and
+    what is allowed (a :class:`~flipperctl.onboard.schema.ConfigError`, as every config kind raises)."""
 
 
 class BusError(HardwareError):

@@ -1,8 +1,10 @@
 """Typed simulator configuration, grouped by concern (Isaac Lab's configclass habit).
 
 Every default lives here once.  ``EnvConfig.from_dict`` builds a config from
-plain data (a TOML file, command-line overrides, gymnasium kwargs) and stops
-with a ConfigError naming the field and its allowed values on any bad input.
+plain data (a TOML table, command-line overrides, gymnasium kwargs) and
+``EnvConfig.load`` from a TOML file; both check it with the one checker every
+config file kind uses (onboard.schema), so a bad field stops with a ConfigError
+naming the field and its allowed values (and the file).
 """
 
 from __future__ import annotations
@@ -10,11 +12,14 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from pathlib import Path
 
 from ..onboard.config import CONTROL_HZ, CYCLE_HZ
 from ..onboard.observation import HeightmapSpec
-from ..robot import DEFAULT_ROBOT, RobotDescription, RobotDescriptionError
+from ..onboard.schema import Checked, ConfigError, build, load, setting
+from ..robot import DEFAULT_ROBOT, RobotDescription
+
+__all__ = ["ConfigError", "EnvConfig", "TERRAIN_FAMILIES"]
 
 TERRAIN_FAMILIES = (
     "flat",
@@ -30,46 +35,21 @@ TERRAIN_FAMILIES = (
 )
 
 
-class ConfigError(ValueError):
-    """A configuration value is invalid; the message names the field and what is allowed."""
-
-
-def _check_range(name: str, value: Any, low: float | None = None, high: float | None = None) -> None:
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-        raise ConfigError(f"{name} must be a finite number, got {value!r}")
-    if low is not None and value < low:
-        raise ConfigError(f"{name} must be >= {low}, got {value!r}")
-    if high is not None and value > high:
-        raise ConfigError(f"{name} must be <= {high}, got {value!r}")
-
-
-def _check_interval(name: str, value: Any, low: float | None = None, high: float | None = None) -> None:
-    if not isinstance(value, (tuple, list)) or len(value) != 2:
-        raise ConfigError(f"{name} must be a [low, high] pair, got {value!r}")
-    _check_range(f"{name}[0]", value[0], low, high)
-    _check_range(f"{name}[1]", value[1], low, high)
-    if value[0] > value[1]:
-        raise ConfigError(f"{name} must have low <= high, got {list(value)}")
+OBSTACLE_FAMILIES = tuple(f for f in TERRAIN_FAMILIES if f not in ("flat", "mixed"))
 
 
 @dataclass
-class PhysicsConfig:
+class PhysicsConfig(Checked):
     # Set-points are generated once per physics step, as once per bus cycle on the robot.
-    physics_hz: float = CYCLE_HZ
-    control_hz: float = CONTROL_HZ
-    solver_iterations: int = 10
-    gravity: float = 9.81
+    physics_hz: float = setting(CYCLE_HZ, low=10.0, high=2000.0)
+    control_hz: float = setting(CONTROL_HZ, low=1.0, high=2000.0)
+    solver_iterations: int = setting(10, low=1, high=500)
+    gravity: float = setting(9.81, low=0.0, high=50.0)
 
-    def validate(self) -> None:
-        _check_range("physics.physics_hz", self.physics_hz, 10.0, 2000.0)
-        _check_range("physics.control_hz", self.control_hz, 1.0, self.physics_hz)
+    def relations(self) -> None:
         ratio = self.physics_hz / self.control_hz
-        if abs(ratio - round(ratio)) > 1e-6:
-            raise ConfigError(
-                f"physics.physics_hz ({self.physics_hz}) must be an integer multiple of physics.control_hz ({self.control_hz})"
-            )
-        _check_range("physics.solver_iterations", self.solver_iterations, 1, 500)
-        _check_range("physics.gravity", self.gravity, 0.0, 50.0)
+        if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+            raise ConfigError("control_hz", f"must make physics_hz ({self.physics_hz}) an integer multiple of it, got {self.control_hz}")
 
     @property
     def substeps(self) -> int:
@@ -77,81 +57,56 @@ class PhysicsConfig:
 
 
 @dataclass
-class TractionConfig:
+class TractionConfig(Checked):
     """Belt contact model (sim.tracks); the randomisation terms scale these."""
 
-    mu_long: float = 0.95
-    mu_lat: float = 0.5
-    damping_ratio: float = 0.5
-    bristle_hz: float = 4.0
-    terrain_friction: float = 0.8  # bullet friction of the terrain against the body
+    mu_long: float = setting(0.95, low=0.0, high=3.0)
+    mu_lat: float = setting(0.5, low=0.0, high=3.0)
+    damping_ratio: float = setting(0.5, low=0.0, high=1.0)
+    bristle_hz: float = setting(4.0, low=0.1, high=10.0)
+    terrain_friction: float = setting(0.8, low=0.0, high=3.0)  # bullet friction of the terrain against the body
     # Main-track contacts on a flat run take the track's normal (sim.tracks.TractionParams says why);
     # off: every shipped policy and figure was measured without it.
     flat_belt_normals: bool = False
 
-    def validate(self) -> None:
-        _check_range("traction.mu_long", self.mu_long, 0.0, 3.0)
-        _check_range("traction.mu_lat", self.mu_lat, 0.0, 3.0)
-        _check_range("traction.damping_ratio", self.damping_ratio, 0.0, 1.0)
-        _check_range("traction.bristle_hz", self.bristle_hz, 0.1, 10.0)
-        _check_range("traction.terrain_friction", self.terrain_friction, 0.0, 3.0)
-        if not isinstance(self.flat_belt_normals, bool):
-            raise ConfigError(f"traction.flat_belt_normals must be true or false, got {self.flat_belt_normals!r}")
-
 
 @dataclass
-class TerrainConfig:
-    family: str = "mixed"
-    difficulty: tuple[float, float] = (0.0, 1.0)  # sampled uniformly per episode
-    mixed_segments: int = 2  # sub-terrains in a mixed course
+class TerrainConfig(Checked):
+    family: str = setting("mixed", choices=TERRAIN_FAMILIES)
+    difficulty: tuple[float, float] = setting((0.0, 1.0), low=0.0, high=1.0, ordered=True)  # sampled uniformly per episode
+    mixed_segments: int = setting(2, low=1, high=8)  # sub-terrains in a mixed course
     # Every family with an obstacle (all but flat and mixed itself). Each segment picks an
     # entry uniformly, so a family listed twice is drawn twice as often.
-    mixed_families: tuple[str, ...] = tuple(f for f in TERRAIN_FAMILIES if f not in ("flat", "mixed"))
-    width: float = 3.0  # m across the course
-
-    def validate(self) -> None:
-        if self.family not in TERRAIN_FAMILIES:
-            raise ConfigError(f"terrain.family must be one of {', '.join(TERRAIN_FAMILIES)}; got {self.family!r}")
-        _check_interval("terrain.difficulty", self.difficulty, 0.0, 1.0)
-        _check_range("terrain.mixed_segments", self.mixed_segments, 1, 8)
-        for fam in self.mixed_families:
-            if fam not in TERRAIN_FAMILIES or fam == "mixed":
-                allowed = ", ".join(f for f in TERRAIN_FAMILIES if f != "mixed")
-                raise ConfigError(f"terrain.mixed_families entries must be among {allowed}; got {fam!r}")
-        _check_range("terrain.width", self.width, 1.0, 20.0)
+    mixed_families: tuple[str, ...] = setting(OBSTACLE_FAMILIES, choices=[f for f in TERRAIN_FAMILIES if f != "mixed"], min_length=1)
+    width: float = setting(3.0, low=1.0, high=20.0)  # m across the course
 
 
 @dataclass
-class SensorConfig:
+class SensorConfig(Checked):
     """Sensor noise at nominal (randomisation scales it per episode)."""
 
-    gyro_noise: float = 0.01  # rad/s std
-    gyro_bias: float = 0.01  # rad/s, max |bias| per axis
-    accel_noise: float = 0.1  # m/s^2 std
-    accel_bias: float = 0.1  # m/s^2 max |bias|
-    orientation_noise: float = 0.005  # rad std of the IMU's own orientation output
-    flipper_encoder_noise: float = 0.002  # rad std
-    torque_noise: float = 1.0  # N m std (from motor current)
-    track_speed_noise: float = 0.005  # m/s std
-    heightmap_noise: float = 0.01  # m std per cell
-    heightmap_dropout: float = 0.02  # probability a cell is missing
+    gyro_noise: float = setting(0.01, low=0.0)  # rad/s std
+    gyro_bias: float = setting(0.01, low=0.0)  # rad/s, max |bias| per axis
+    accel_noise: float = setting(0.1, low=0.0)  # m/s^2 std
+    accel_bias: float = setting(0.1, low=0.0)  # m/s^2 max |bias|
+    orientation_noise: float = setting(0.005, low=0.0)  # rad std of the IMU's own orientation output
+    flipper_encoder_noise: float = setting(0.002, low=0.0)  # rad std
+    torque_noise: float = setting(1.0, low=0.0)  # N m std (from motor current)
+    track_speed_noise: float = setting(0.005, low=0.0)  # m/s std
+    heightmap_noise: float = setting(0.01, low=0.0)  # m std per cell
+    heightmap_dropout: float = setting(0.02, low=0.0, high=1.0)  # probability a cell is missing
     # A mapping pipeline (lidar + elevation map) refreshes at a lower rate than the
     # control loop; the policy sees the latest map in between, as on the robot.
-    heightmap_hz: float = 10.0
+    heightmap_hz: float = setting(10.0, low=0.1)
     heightmap: HeightmapSpec = field(default_factory=HeightmapSpec)
 
-    def validate(self) -> None:
-        for f in dataclasses.fields(self):
-            if f.name in ("heightmap",):
-                continue
-            _check_range(f"sensors.{f.name}", getattr(self, f.name), 0.0)
-        _check_range("sensors.heightmap_dropout", self.heightmap_dropout, 0.0, 1.0)
-        _check_range("sensors.heightmap_hz", self.heightmap_hz, 0.1)
+    def relations(self) -> None:
         hm = self.heightmap
         for name in ("length", "width", "resolution"):
-            _check_range(f"sensors.heightmap.{name}", getattr(hm, name), 1e-3)
+            if getattr(hm, name) < 1e-3:
+                raise ConfigError(f"heightmap.{name}", f"must be >= 0.001 m, got {getattr(hm, name)!r}")
         if hm.resolution > min(hm.length, hm.width):
-            raise ConfigError("sensors.heightmap.resolution must not exceed its length or width")
+            raise ConfigError("heightmap.resolution", f"must not exceed its length or width, got {hm.resolution}")
 
 
 # Randomisation terms, each a named range applied by sim.randomization.  A
@@ -173,50 +128,41 @@ DEFAULT_RANDOMIZATION: dict[str, tuple[float, float]] = {
     "heightmap_dropout": (0.0, 3.0),  # scale of the heightmap dropout probability
     "terrain": (0.9, 1.1),  # scale of obstacle dimensions around the sampled difficulty
 }
+# Terms that multiply a physical quantity (a zero would remove it) and terms that cannot be negative.
+POSITIVE_TERMS = ("mass", "inertia", "ground_friction", "track_traction", "flipper_strength", "compliance")
+NON_NEGATIVE_TERMS = ("latency", "control_jitter", "imu_noise", "imu_bias", "encoder_noise", "heightmap_noise", "heightmap_dropout")
 
 
 @dataclass
-class RandomizationConfig:
+class RandomizationConfig(Checked):
     enabled: bool = True
-    terms: dict[str, tuple[float, float]] = field(default_factory=lambda: dict(DEFAULT_RANDOMIZATION))
+    terms: dict[str, tuple[float, float]] = setting(factory=lambda: dict(DEFAULT_RANDOMIZATION), keys=DEFAULT_RANDOMIZATION, ordered=True)
 
-    def validate(self) -> None:
-        for name, rng in self.terms.items():
-            if name not in DEFAULT_RANDOMIZATION:
-                raise ConfigError(
-                    f"randomization.terms has unknown term {name!r}; allowed: {', '.join(DEFAULT_RANDOMIZATION)}"
-                )
-            _check_interval(f"randomization.terms.{name}", rng)
-            if name in ("mass", "inertia", "ground_friction", "track_traction", "flipper_strength", "compliance") and rng[0] <= 0:
-                raise ConfigError(f"randomization.terms.{name} is a scale and must be > 0, got {list(rng)}")
-            if name in ("latency", "control_jitter", "imu_noise", "imu_bias", "encoder_noise", "heightmap_noise", "heightmap_dropout") and rng[0] < 0:
-                raise ConfigError(f"randomization.terms.{name} must be >= 0, got {list(rng)}")
-            if name == "control_jitter" and rng[1] > 1:
-                raise ConfigError(f"randomization.terms.control_jitter is a probability in [0, 1], got {list(rng)}")
+    def relations(self) -> None:
+        for name, (low, high) in self.terms.items():
+            if name in POSITIVE_TERMS and low <= 0:
+                raise ConfigError(f"terms.{name}", f"is a scale and must be > 0, got {[low, high]}")
+            if name in NON_NEGATIVE_TERMS and low < 0:
+                raise ConfigError(f"terms.{name}", f"must be >= 0, got {[low, high]}")
+            if name == "control_jitter" and high > 1:
+                raise ConfigError(f"terms.{name}", f"is a probability in [0, 1], got {[low, high]}")
 
 
 @dataclass
-class TaskConfig:
+class TaskConfig(Checked):
     """What the operator asks for and when an episode ends."""
 
-    speed: tuple[float, float] = (0.2, 0.3)  # m/s forward speed command, drawn per episode
-    heading_gain: float = 2.0  # operator keeps the heading: yaw-rate command per rad of error
-    tip_roll: float = math.radians(60.0)  # |roll| beyond this is a tip-over
-    tip_pitch: float = math.radians(65.0)
-    stuck_seconds: float = 8.0  # no 5 cm of progress for this long ends the episode
-    episode_seconds: float = 60.0
-
-    def validate(self) -> None:
-        _check_interval("task.speed", self.speed, 0.0, DEFAULT_ROBOT.track.max_speed)
-        _check_range("task.heading_gain", self.heading_gain, 0.0, 20.0)
-        _check_range("task.tip_roll", self.tip_roll, 0.1, math.pi)
-        _check_range("task.tip_pitch", self.tip_pitch, 0.1, math.pi)
-        _check_range("task.stuck_seconds", self.stuck_seconds, 0.5)
-        _check_range("task.episode_seconds", self.episode_seconds, 1.0)
+    # m/s forward speed command, drawn per episode
+    speed: tuple[float, float] = setting((0.2, 0.3), low=0.0, high=DEFAULT_ROBOT.track.max_speed, ordered=True)
+    heading_gain: float = setting(2.0, low=0.0, high=20.0)  # operator keeps the heading: yaw-rate command per rad of error
+    tip_roll: float = setting(math.radians(60.0), low=0.1, high=math.pi)  # |roll| beyond this is a tip-over
+    tip_pitch: float = setting(math.radians(65.0), low=0.1, high=math.pi)
+    stuck_seconds: float = setting(8.0, low=0.5)  # no 5 cm of progress for this long ends the episode
+    episode_seconds: float = setting(60.0, low=1.0)
 
 
 @dataclass
-class EnvConfig:
+class EnvConfig(Checked):
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     traction: TractionConfig = field(default_factory=TractionConfig)
     terrain: TerrainConfig = field(default_factory=TerrainConfig)
@@ -226,52 +172,19 @@ class EnvConfig:
     blind: bool = False  # proprioception only: no heightmap in the observation
     robot: RobotDescription = field(default_factory=lambda: DEFAULT_ROBOT)
 
-    def validate(self) -> "EnvConfig":
-        self.physics.validate()
-        self.traction.validate()
-        self.terrain.validate()
-        self.sensors.validate()
-        self.randomization.validate()
-        self.task.validate()
-        return self
-
     # -- plain data in and out ------------------------------------------------
     @classmethod
     def from_dict(cls, data: dict | None = None, base: "EnvConfig | None" = None) -> "EnvConfig":
-        """A config from nested plain data, starting from ``base`` (defaults if None)."""
-        cfg = dataclasses.replace(base) if base is not None else cls()
-        cfg = _merge(cfg, data or {}, "")
-        return cfg.validate()
+        """A checked config from nested plain data, starting from ``base`` (defaults if None)."""
+        return build(cls, data or {}, base if base is not None else cls()).validate()
+
+    @classmethod
+    def load(cls, path: str | Path) -> "EnvConfig":
+        """A checked config from a TOML file of EnvConfig tables (``[terrain]``, ``[randomization.terms]`` ...)."""
+        return load(cls, path)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
     def with_overrides(self, **sections: dict) -> "EnvConfig":
         return EnvConfig.from_dict(sections, base=self)
-
-
-def _merge(obj: Any, data: dict, prefix: str) -> Any:
-    if not isinstance(data, dict):
-        raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a table/dict, got {data!r}")
-    names = {f.name: f for f in dataclasses.fields(obj)}
-    changes = {}
-    for key, value in data.items():
-        if key not in names:
-            allowed = ", ".join(names)
-            raise ConfigError(f"unknown config field {prefix}{key!r}; allowed: {allowed}")
-        current = getattr(obj, key)
-        if dataclasses.is_dataclass(current) and isinstance(value, dict):
-            changes[key] = _merge(dataclasses.replace(current), value, f"{prefix}{key}.")
-        elif key == "terms" and isinstance(value, dict):
-            merged = dict(current)
-            for term, rng in value.items():
-                merged[term] = tuple(rng) if isinstance(rng, (list, tuple)) else rng
-            changes[key] = merged
-        elif isinstance(current, tuple) and isinstance(value, (list, tuple)):
-            changes[key] = tuple(value)
-        else:
-            changes[key] = value
-    try:
-        return dataclasses.replace(obj, **changes)
-    except RobotDescriptionError as exc:
-        raise ConfigError(f"robot.{exc}" if prefix.startswith("robot") else str(exc)) from None

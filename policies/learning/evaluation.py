@@ -19,8 +19,7 @@ policies/suites/, and a user can write their own in the same form::
 from __future__ import annotations
 
 import json
-import tomllib
-from collections import Counter, defaultdict, deque
+from collections import defaultdict, deque
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -28,10 +27,11 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from .suites import SUITE_DIR, load_suite  # noqa: F401  (the suite files, read and checked there)
+
 Policy = Callable[[np.ndarray], np.ndarray]
 RESIDUAL_SATURATED = 0.9  # |network output| above this counts as pinned at the residual's bound
 TANH_FLAT = 0.01  # tanh's gradient below this (|pre-tanh| > 3): too flat for the actor's gradient to move the output
-SUITE_DIR = Path(__file__).resolve().parent.parent / "suites"
 END_WINDOW = 20  # control steps (1 s at 20 Hz) over which the terrain's push on the body is averaged at the end
 
 
@@ -153,31 +153,6 @@ def make_eval_env(terrain: str, difficulty, config: dict | None = None, blind: b
 
 
 # -- suites ---------------------------------------------------------------------
-def load_suite(name_or_path: str) -> dict:
-    p = Path(name_or_path)
-    if not p.exists():
-        p = SUITE_DIR / f"{name_or_path}.toml"
-    if not p.exists():
-        shipped = ", ".join(sorted(f.stem for f in SUITE_DIR.glob("*.toml")))
-        raise FileNotFoundError(f"no suite {name_or_path!r}: give a TOML file or one of {shipped}")
-    suite = tomllib.loads(p.read_text())
-    if not suite.get("entry"):
-        raise ValueError(f"{p}: a suite needs at least one [[entry]]")
-    for k, e in enumerate(suite["entry"]):
-        if "terrain" not in e:
-            raise ValueError(f"{p}: entry {k} has no terrain")
-        e.setdefault("difficulty", [0.0, 1.0])
-        e.setdefault("config", {})
-        e.setdefault("name", e["terrain"])  # results are summarised by entry name
-    for name, count in Counter(e["name"] for e in suite["entry"]).items():
-        if count > 1:
-            raise ValueError(f"{p}: {count} entries are named {name!r}: give each a distinct name = \"...\"")
-    suite.setdefault("name", p.stem)
-    suite.setdefault("seed", 0)
-    suite.setdefault("episodes", 10)
-    return suite
-
-
 def _run_entry(args) -> list[dict]:
     policy_spec, entry, seeds, video_dir, video_set = args
     import flipperctl.sim  # noqa: F401

@@ -23,11 +23,12 @@ import numpy as np
 
 def shipped_sizes() -> dict:
     """The shipped TD3's observation and action sizes, hidden width and batch (its export and config)."""
+    import json
+
     from ..runtime.exported import load_policy, policy_path
-    from .training import TrainConfig
 
     policy = load_policy(policy_path("shipped-td3"))
-    hyper = TrainConfig.load(policy_path("shipped-td3") / "config.toml").hyperparams
+    hyper = json.loads((policy_path("shipped-td3") / "training.json").read_text())["config"]["hyperparams"]  # the config it trained with
     return {"obs_dim": policy.obs_size, "act_dim": len(policy.action_low),
             "width": int(hyper["policy_kwargs"]["net_arch"][0]), "batch": int(hyper["batch_size"])}
 

@@ -1,14 +1,14 @@
 """Ship an ensemble of exported policies into policies/shipped/NAME with what reproduces and
 judges it (a script).
 
-    python -m flipperctl.policies.learning.ship_ensemble --name td3_mixed \\
-        --member policies/shipped/td3_mixed_seed1@100000 --member runs/td3mirror_mixed_s2/export_125000_mirror@125000 ...
+    python -m flipperctl.policies.learning.ship_ensemble --name td3_ensemble \\
+        --member runs/td3_s1/export_100000_mirror@100000 --member runs/td3_s2/export_125000_mirror@125000 ...
 
 A member is an exported policy folder and the checkpoint (training steps) it was exported at.
 Writes policy.safetensors + policy.json (`flipper export --ensemble` of the members: their
-networks' outputs are averaged, policies.runtime), config.toml (the members' one training
-config), members/seedS_STEPS/training.json and evaluations.json (each member's run: command, seed,
-versions, machine; held-out evaluations during training), learning_curve.png (all members'
+networks' outputs are averaged, policies.runtime), members/seedS_STEPS/training.json and
+evaluations.json (each member's run: command, the full training config, which all members
+share, seed, versions, machine; held-out evaluations during training), learning_curve.png (all members'
 held-out curves, each exported checkpoint circled) and README.md with the commands that
 reproduce it.
 """
@@ -24,7 +24,7 @@ from pathlib import Path
 from .export import export_ensemble
 from .plots import plot_learning_curves
 from ..runtime.exported import SHIPPED_DIR, policy_path
-from .shipping import baseline_on_held_out, config_file, suite_results
+from .shipping import baseline_on_held_out, suite_results
 
 
 def parse_member(spec: str) -> tuple[Path, int]:
@@ -68,9 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     keys = [(t["seed"], t["shipped_checkpoint"]) for t, _ in records]
     if len(set(keys)) != len(keys):
         raise SystemExit(f"error: a member repeats (seed, checkpoint): {keys}")
-    configs = {config_file(t) for t, _ in records}
+    configs = {json.dumps(t.get("config"), sort_keys=True) for t, _ in records}
     if len(configs) != 1:
-        raise SystemExit(f"error: the members come from different configs ({sorted(map(str, configs))}); ship one config's seeds")
+        raise SystemExit(f"error: the members were trained with different configs ({len(configs)} of them in their run.json); ship one config's seeds")
     export_ensemble([folder for folder, _ in members], out)
     baseline = next((t["baseline_held_out_success"] for t, _ in records if t.get("baseline_held_out_success") is not None), None)
     if baseline is None:
@@ -80,7 +80,6 @@ def main(argv: list[str] | None = None) -> int:
         d.mkdir(parents=True, exist_ok=True)
         (d / "training.json").write_text(json.dumps(training, indent=1, default=str))
         (d / "evaluations.json").write_text(json.dumps(evaluations, indent=1))
-    shutil.copy(configs.pop(), out / "config.toml")
     first = records[0][0]
     marks: dict[str, list[int]] = {}
     for t, _ in records:
@@ -136,8 +135,8 @@ def readme(name: str, members: list[dict], baseline: float, evals: dict, note: s
         "```",
         "",
         *([note, ""] if note else []),
-        "Files: policy.safetensors + policy.json (the export the robot loads: all members' weights), config.toml "
-        "(hyperparameters), members/seedS_STEPS/ (each member's training.json and evaluations.json), learning_curve.png "
+        "Files: policy.safetensors + policy.json (the export the robot loads: all members' weights), "
+        "members/seedS_STEPS/ (each member's training.json, with the full training config, and evaluations.json), learning_curve.png "
         "(held-out evaluations during training), eval_SUITE.json (the ensemble's per-episode records and summary).",
         "",
     ]

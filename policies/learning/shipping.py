@@ -3,8 +3,9 @@ reproduces and judges it (a script).
 
     python -m flipperctl.policies.learning.shipping --run runs/td3res_mixed_s0 --name td3_mixed [--checkpoint best|final|STEPS]
 
-Writes policy.safetensors + policy.json (the export), config.toml (the training
-config), training.json (run.json: command, seed, versions, machine, wall time),
+Writes policy.safetensors + policy.json (the export), training.json (run.json:
+command, the full training config as resolved from policies/configs/, seed,
+versions, machine, wall time),
 evaluations.json and learning_curve.png (held-out evaluations during training),
 and README.md.  `--checkpoint best` picks the checkpoint with the highest
 held-out success during training (ties: the later one); those held-out seeds
@@ -23,7 +24,7 @@ from .evaluation import SUITE_DIR
 from .export import export_model
 from .plots import plot_learning_curve
 from ..runtime.exported import SHIPPED_DIR
-from .training import CONFIG_DIR, checkpoint_files, checkpoint_steps
+from .training import checkpoint_files, checkpoint_steps
 
 
 def choose(run: Path, which: str) -> tuple[Path, Path | None, int | None]:
@@ -69,13 +70,6 @@ def baseline_on_held_out(meta: dict) -> float:
         env.close()
 
 
-def config_file(meta: dict) -> Path:
-    """The training config a run was started with (its --config, else its algorithm's default)."""
-    cmd = meta.get("command") or []
-    config = cmd[cmd.index("--config") + 1] if "--config" in cmd else meta["algo"]
-    return Path(config) if Path(config).exists() else CONFIG_DIR / f"{config}.toml"
-
-
 def suite_results(folder: Path, name: str) -> dict[str, Path]:
     """report_policies' result files for policy ``name`` in ``folder``, by suite:
     NAME_SUITE.json for each shipped suite (so td3_4envs_hard.json is not td3's)."""
@@ -107,7 +101,6 @@ def main(argv: list[str] | None = None) -> int:
     meta["baseline_held_out_success"] = baseline_on_held_out(meta)
     (out / "training.json").write_text(json.dumps(meta, indent=1, default=str))
     export_model(model, out, vn if vn and vn.exists() else None, out / "training.json", args.mirror_average, args.residual_gate)
-    shutil.copy(config_file(meta), out / "config.toml")
     shutil.copy(run / "evaluations.json", out / "evaluations.json")
     plot_learning_curve(run / "evaluations.json", out / "learning_curve.png", baseline_success=meta["baseline_held_out_success"],
                         title=f"{meta['algo'].upper()} {meta['env']} ({meta['reward']}, seed {meta['seed']}), shipped at {meta['shipped_checkpoint']}")
@@ -167,8 +160,8 @@ def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | Non
         *([f"Exported with the residual gate `{residual_gate}`: where it is shut the baseline controller acts alone, whatever "
            "the network asks (policies/gates.py).", ""] if residual_gate else []),
         *([note, ""] if note else []),
-        "Files: policy.safetensors + policy.json (the export the robot loads), config.toml (hyperparameters), "
-        "training.json (command, config, versions, machine), evaluations.json and learning_curve.png (held-out "
+        "Files: policy.safetensors + policy.json (the export the robot loads), "
+        "training.json (command, the full training config, versions, machine), evaluations.json and learning_curve.png (held-out "
         "evaluations during training), eval_SUITE.json (per-episode records and summary).",
         "",
     ]

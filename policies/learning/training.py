@@ -1,7 +1,9 @@
 """Training with stable-baselines3 (A2C, TD3) on the simulator's environments.
 
-Hyperparameters live in versioned TOML files (policies/configs/); the
-rl-baselines3-zoo pybullet settings are the starting point.  A run directory
+Hyperparameters live in TOML files (policies/configs/): one base config per
+algorithm (td3.toml, a2c.toml: the rl-baselines3-zoo pybullet settings) and,
+for each shipped policy, a config that ``extends`` its base and states only
+what it changes (TrainConfig).  A run directory
 holds everything needed to continue or reproduce it:
 
     run.json              the exact command-line arguments, config and versions
@@ -17,12 +19,13 @@ the process was killed.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import json
 import os
 import platform
 import re
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,23 +33,35 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ..runtime.gates import check_gate
-from .rewards import RESIDUAL_TERMS, RewardConfig, RewardWrapper
+from ...onboard.schema import Checked, ConfigError, load, setting
+from ..runtime.gates import GATES
+from .rewards import PRESETS, RESIDUAL_TERMS, RewardConfig, RewardWrapper
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 ALGOS = ("a2c", "td3")
+# Hyperparameters of ours beside the algorithm's own keyword arguments (train() turns them into SB3 objects).
+EXTRA_HYPERPARAMS = {"td3": ("action_noise_sigma", "action_noise_correlation_steps"), "a2c": ()}
+# SB3 arguments a config cannot set: train() passes them, or they take objects TOML cannot hold.
+FIXED_ARGUMENTS = ("self", "policy", "env", "seed", "device", "verbose", "tensorboard_log", "_init_setup_model", "action_noise",
+                   "replay_buffer_class", "replay_buffer_kwargs", "rollout_buffer_class", "rollout_buffer_kwargs")
 
 
 @dataclass
-class TrainConfig:
-    algo: str
+class TrainConfig(Checked):
+    """One training run's settings, read from a TOML file of policies/configs/ (or any path).
+
+    A file states what it changes from another with ``extends = "NAME"`` (onboard.schema):
+    its keys replace the parent's, tables (hyperparams, env_kwargs ...) merge key by key."""
+
+    algo: str = setting(choices=ALGOS)
     env: str = "Flipper-Mixed-v0"
-    reward: str = "dense"
+    reward: str = setting("dense", choices=PRESETS)
     # Weights that override the preset's (policies.rewards.RewardConfig.weights).
     reward_weights: dict[str, float] = field(default_factory=dict)
-    n_envs: int = 2
-    vec_env: str = "subproc"  # or "dummy" (one process)
+    n_envs: int = setting(2, low=1)
+    vec_env: str = setting("subproc", choices=("subproc", "dummy"))  # dummy: one process
     normalize_obs: bool = True
+    # The algorithm's keyword arguments (SB3's A2C / TD3) and EXTRA_HYPERPARAMS.
     hyperparams: dict[str, Any] = field(default_factory=dict)
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     # Merged over env_kwargs for the training envs only (for example a harder
@@ -54,9 +69,9 @@ class TrainConfig:
     # are still picked on the distribution the policy is measured on.
     train_env_kwargs: dict[str, Any] = field(default_factory=dict)
     # Learn a correction of the baseline controller (policies.residual); 0 learns from scratch.
-    residual_scale: float = 0.0
+    residual_scale: float = setting(0.0, low=0.0)
     # Where the baseline acts alone (policies.gates; e.g. "stairs_up"); None: the correction acts everywhere.
-    residual_gate: str | None = None
+    residual_gate: str | None = setting(None, choices=(*GATES, None))
     # The baseline under a residual policy with its belly_push rule (policies.baseline); the export
     # records it, so the runtime builds the same baseline.
     baseline_belly_push: bool = False
@@ -64,66 +79,122 @@ class TrainConfig:
     # exactly the baseline controller and exploration noise is the only deviation.
     zero_init_output: bool = False
     # A2C: train only the critic for this many steps first (callbacks.ActorWarmupCallback).
-    actor_warmup_steps: int = 0
+    actor_warmup_steps: int = setting(0, low=0)
     # TD3: weight of mean(u^2) added to the actor's loss, u its output before the tanh
     # (add_pre_tanh_penalty); 0 leaves SB3's loss as it is.
-    pre_tanh_penalty: float = 0.0
+    pre_tanh_penalty: float = setting(0.0, low=0.0)
     # TD3: store every transition and its left-right mirror image (policies.mirror);
     # with hyperparams n_steps > 1, in SB3's n-step buffer (MirroredNStepReplayBuffer).
     mirror_augment: bool = False
-    eval_every: int = 25_000
-    eval_episodes: int = 10
-    eval_seed: int = 10_000  # held-out: training episodes are seeded from the run seed
-    checkpoint_every: int = 25_000
-    max_minutes: float | None = None
+    eval_every: int = setting(25_000, low=1)
+    eval_episodes: int = setting(10, low=1)
+    eval_seed: int = setting(10_000, low=0)  # held-out: training episodes are seeded from the run seed
+    checkpoint_every: int = setting(25_000, low=1)
+    max_minutes: float | None = setting(None, low=0.0)  # wall-time limit; 0 or None: none
 
     @classmethod
     def load(cls, path: str | Path) -> "TrainConfig":
-        path = Path(path)
-        if not path.exists():
-            candidate = CONFIG_DIR / f"{path}.toml"
-            if not candidate.exists():
-                raise FileNotFoundError(f"no config file {path} (nor {candidate})")
-            path = candidate
-        data = tomllib.loads(path.read_text())
-        allowed = set(cls.__dataclass_fields__)
-        unknown = set(data) - allowed
-        if unknown:
-            raise ValueError(f"{path}: unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}")
-        cfg = cls(**data)
-        cfg.validate()
-        return cfg
+        """The config of a file, or of a name in policies/configs/ (``flipper train --config NAME``),
+        with its ``extends`` chain resolved and every field checked; errors name the file."""
+        return load(cls, config_path(path), _find_config)
 
-    def validate(self) -> None:
-        if self.algo not in ALGOS:
-            raise ValueError(f"algo must be one of {', '.join(ALGOS)}; got {self.algo!r}")
-        if self.vec_env not in ("subproc", "dummy"):
-            raise ValueError(f"vec_env must be 'subproc' or 'dummy'; got {self.vec_env!r}")
-        if self.actor_warmup_steps and self.algo != "a2c":
-            raise ValueError(f"actor_warmup_steps is for algo 'a2c' (TD3 has policy_delay); got algo {self.algo!r}")
-        if self.actor_warmup_steps < 0:
-            raise ValueError(f"actor_warmup_steps must be >= 0; got {self.actor_warmup_steps}")
-        if self.pre_tanh_penalty and self.algo != "td3":
-            raise ValueError(f"pre_tanh_penalty is for algo 'td3' (its actor ends in a tanh); got algo {self.algo!r}")
-        if self.pre_tanh_penalty < 0:
-            raise ValueError(f"pre_tanh_penalty must be >= 0; got {self.pre_tanh_penalty}")
-        if self.mirror_augment and self.algo != "td3":
-            raise ValueError(f"mirror_augment is for algo 'td3' (it fills a replay buffer); got algo {self.algo!r}")
-        if self.n_envs < 1:
-            raise ValueError(f"n_envs must be >= 1; got {self.n_envs}")
-        if self.algo == "td3" and int(self.hyperparams.get("n_steps", 1)) < 1:
-            raise ValueError(f"hyperparams n_steps (TD3's n-step returns) must be >= 1; got {self.hyperparams['n_steps']}")
-        check_gate(self.residual_gate)
+    def to_dict(self) -> dict:
+        """Plain data, as run.json and training.json record it."""
+        return dataclasses.asdict(self)
+
+    def relations(self) -> None:
+        from ...sim.registration import all_ids
+
+        if self.env not in all_ids():
+            raise ConfigError("env", f"must be one of {', '.join(all_ids())}; got {self.env!r}")
+        for name, algo, why in (("actor_warmup_steps", "a2c", "TD3 has policy_delay"), ("pre_tanh_penalty", "td3", "its actor ends in a tanh"),
+                                ("mirror_augment", "td3", "it fills a replay buffer")):
+            if getattr(self, name) and self.algo != algo:
+                raise ConfigError(name, f"is for algo {algo!r} ({why}); got algo {self.algo!r}")
+        allowed = hyperparameter_names(self.algo)
+        for key in self.hyperparams:
+            if key not in allowed:
+                raise ConfigError(f"hyperparams.{key}", f"is no {self.algo.upper()} hyperparameter; allowed: {', '.join(allowed)}")
+        if self.algo == "td3" and not (isinstance(self.hyperparams.get("n_steps", 1), int) and self.hyperparams.get("n_steps", 1) >= 1):
+            raise ConfigError("hyperparams.n_steps", f"(TD3's n-step returns) must be an integer >= 1; got {self.hyperparams['n_steps']!r}")
         if self.residual_gate is not None and self.residual_scale <= 0:
-            raise ValueError(f"residual_gate {self.residual_gate!r} needs a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
-        if not isinstance(self.baseline_belly_push, bool):
-            raise ValueError(f"baseline_belly_push must be true or false; got {self.baseline_belly_push!r}")
+            raise ConfigError("residual_gate", f"{self.residual_gate!r} needs a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
         if self.baseline_belly_push and self.residual_scale <= 0:
-            raise ValueError(f"baseline_belly_push is for a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
-        weights = RewardConfig(preset=self.reward, weights=dict(self.reward_weights)).resolved()  # names the bad term
+            raise ConfigError("baseline_belly_push", f"is for a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
+        try:
+            weights = RewardConfig(preset=self.reward, weights=dict(self.reward_weights)).resolved()
+        except ValueError as exc:  # names the bad term and the allowed ones
+            raise ConfigError("reward_weights", str(exc)) from None
         residual_terms = sorted(set(weights) & set(RESIDUAL_TERMS))
         if residual_terms and self.residual_scale <= 0:
-            raise ValueError(f"reward terms {residual_terms} need a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
+            raise ConfigError("reward_weights", f"terms {residual_terms} need a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
+        for name in ("env_kwargs", "train_env_kwargs"):
+            try:
+                check_env_kwargs(getattr(self, name))
+            except ConfigError as exc:
+                raise exc.within(name) from None
+
+
+def config_path(name_or_path: str | Path) -> Path:
+    """A config file: ``name_or_path`` itself, else policies/configs/NAME.toml."""
+    path = Path(name_or_path)
+    if path.exists():
+        return path
+    candidate = CONFIG_DIR / f"{name_or_path}.toml"
+    if not candidate.exists():
+        shipped = ", ".join(sorted(p.stem for p in CONFIG_DIR.glob("*.toml")))
+        raise FileNotFoundError(f"no config file {path} (nor {candidate}); the configs in {CONFIG_DIR}: {shipped}")
+    return candidate
+
+
+def _find_config(name: str, folder: Path) -> Path:
+    """What ``extends = NAME`` names: a file beside the extending one (NAME or NAME.toml), else a config of policies/configs/."""
+    for candidate in (folder / name, folder / f"{name}.toml"):
+        if candidate.is_file():
+            return candidate
+    return config_path(name)
+
+
+@functools.cache
+def hyperparameter_names(algo: str) -> tuple[str, ...]:
+    """The hyperparams keys a config of ``algo`` may set: the SB3 class's keyword arguments and ours."""
+    import inspect
+
+    from stable_baselines3 import A2C, TD3
+
+    params = inspect.signature({"a2c": A2C, "td3": TD3}[algo].__init__).parameters
+    return tuple(p for p in params if p not in FIXED_ARGUMENTS) + EXTRA_HYPERPARAMS[algo]
+
+
+def check_env_kwargs(kwargs: dict[str, Any]) -> None:
+    """The keyword arguments of a simulator environment (sim.env.FlipperEnv), checked as the env checks them."""
+    import inspect
+
+    from ...sim.config import EnvConfig
+    from ...sim.env import FlipperEnv
+
+    allowed = [p for p in inspect.signature(FlipperEnv.__init__).parameters if p != "self"]
+    for key in kwargs:
+        if key not in allowed:
+            raise ConfigError(key, f"unknown environment argument; allowed: {', '.join(allowed)}")
+    over: dict[str, Any] = {}
+    if kwargs.get("terrain") is not None:
+        over["family"] = kwargs["terrain"]
+    d = kwargs.get("difficulty")
+    if d is not None:
+        over["difficulty"] = [d, d] if isinstance(d, (int, float)) and not isinstance(d, bool) else d
+    try:
+        config = EnvConfig.from_dict(kwargs.get("config") or {})
+    except ConfigError as exc:
+        raise exc.within("config") from None
+    try:
+        EnvConfig.from_dict({"terrain": over}, base=config)
+    except ConfigError as exc:
+        exc.field = {"terrain.family": "terrain"}.get(exc.field, exc.field.replace("terrain.", "", 1))
+        raise
+    for key in ("blind", "randomize"):
+        if kwargs.get(key) is not None and not isinstance(kwargs[key], bool):
+            raise ConfigError(key, f"must be true or false, got {kwargs[key]!r}")
 
 
 def _schedule(value: Any) -> Any:

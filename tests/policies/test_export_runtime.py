@@ -453,15 +453,13 @@ def test_ensemble_export_refuses_members_that_do_not_agree(trained, tmp_path):
 
 def test_ship_ensemble_writes_a_loadable_ensemble_with_each_members_reproduce_command(trained, tmp_path, monkeypatch):
     import flipperctl.policies.learning.ship_ensemble as ship
-    from flipperctl.policies.learning.training import CONFIG_DIR
-
     model, venv, root = trained["td3"]
     monkeypatch.setattr(ship, "SHIPPED_DIR", tmp_path / "shipped")
     members = []
     for seed in (4, 7):
         run = tmp_path / f"run_s{seed}"
         run.mkdir()
-        cmd = ["flipper", "train", "--algo", "td3", "--config", "td3_residual_zero", "--seed", str(seed), "--out", str(run)]
+        cmd = ["flipper", "train", "--algo", "td3", "--config", "td3_ensemble", "--seed", str(seed), "--out", str(run)]
         (run / "run.json").write_text(json.dumps({"command": cmd, "algo": "td3", "env": "Flipper-Mixed-v0", "reward": "dense", "seed": seed,
                                                   "timesteps": 300, "wall_seconds": 60, "run_dir": str(run), "baseline_held_out_success": 0.5,
                                                   "config": {"residual_scale": 0.4}}))
@@ -473,7 +471,7 @@ def test_ship_ensemble_writes_a_loadable_ensemble_with_each_members_reproduce_co
     policy = load_policy(out)
     assert len(policy.networks) == 2 and policy.mirror_average and policy.residual_scale == 0.4
     assert (out / "learning_curve.png").stat().st_size > 1000
-    assert (out / "config.toml").read_text() == (CONFIG_DIR / "td3_residual_zero.toml").read_text()
+    assert not (out / "config.toml").exists()  # the config is in each member's training.json, its source in policies/configs/
     text = (out / "README.md").read_text()
     for seed in (4, 7):
         training = json.loads((out / "members" / f"seed{seed}_200" / "training.json").read_text())
@@ -483,6 +481,15 @@ def test_ship_ensemble_writes_a_loadable_ensemble_with_each_members_reproduce_co
     assert f"ship_ensemble --name ens --member {members[0]} --member {members[1]}" in text
     with pytest.raises(SystemExit, match="a member repeats"):
         ship.main(["--name", "ens2", "--member", members[0], "--member", members[0]])
+    # Members trained with different configs are refused: an ensemble ships one config's seeds.
+    other = tmp_path / "run_s9"
+    other.mkdir()
+    meta = json.loads((tmp_path / "run_s7" / "run.json").read_text())
+    (other / "run.json").write_text(json.dumps(dict(meta, seed=9, run_dir=str(other), config={"residual_scale": 0.4, "n_envs": 1})))
+    (other / "evaluations.json").write_text((tmp_path / "run_s7" / "evaluations.json").read_text())
+    export_model(root / "td3.zip", other / "export_200_mirror", root / "td3_vn.pkl", other / "run.json", mirror_average=True)
+    with pytest.raises(SystemExit, match="different configs"):
+        ship.main(["--name", "ens3", "--member", members[0], "--member", f"{other}/export_200_mirror@200"])
     # Checkpoints of one run (a snapshot ensemble): the run is trained once, exported twice.
     run4 = tmp_path / "run_s4"
     export_model(root / "td3.zip", run4 / "export_100_mirror", root / "td3_vn.pkl", run4 / "run.json", mirror_average=True)

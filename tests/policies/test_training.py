@@ -1,4 +1,4 @@
-"""Training: seeded reproducibility and --resume after a kill (issue 3, section 3)."""
+"""Training: seeded reproducibility, --resume after a kill, and what a training config may hold."""
 
 import os
 import signal
@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from flipperctl.onboard.schema import ConfigError
 from flipperctl.policies.learning.training import CONFIG_DIR, TrainConfig, train
 
 TINY = """
@@ -87,10 +88,10 @@ def test_bad_train_config_is_rejected(tmp_path):
     with pytest.raises(ValueError, match="algo"):
         TrainConfig.load(p)
     p.write_text('algo = "td3"\nlearning_rate = 3\n')
-    with pytest.raises(ValueError, match="unknown keys"):
+    with pytest.raises(ConfigError, match="learning_rate: unknown field; allowed: algo, env"):
         TrainConfig.load(p)
     p.write_text('algo = "td3"\nreward_weights = { pitch = 0.0 }\n')
-    with pytest.raises(ValueError, match="unknown reward term 'pitch'"):
+    with pytest.raises(ConfigError, match="reward_weights: unknown reward term 'pitch'"):
         TrainConfig.load(p)
 
 
@@ -167,7 +168,7 @@ def test_actor_warmup_trains_only_the_critic_until_its_step():
 def test_actor_warmup_is_refused_for_td3(tmp_path):
     path = tmp_path / "warm.toml"
     path.write_text(TINY.replace('reward = "dense"', 'reward = "dense"\nactor_warmup_steps = 100'))
-    with pytest.raises(ValueError, match="actor_warmup_steps is for algo 'a2c'"):
+    with pytest.raises(ValueError, match="actor_warmup_steps: is for algo 'a2c'"):
         TrainConfig.load(path)
 
 
@@ -275,10 +276,10 @@ def np_obs(env, n):
 def test_pre_tanh_penalty_is_refused_for_a2c_and_below_zero(tmp_path):
     path = tmp_path / "pen.toml"
     path.write_text(TINY.replace('reward = "dense"', 'reward = "dense"\npre_tanh_penalty = -0.1'))
-    with pytest.raises(ValueError, match="pre_tanh_penalty must be >= 0"):
+    with pytest.raises(ValueError, match="pre_tanh_penalty: must be >= 0.0"):
         TrainConfig.load(path)
     path.write_text(TINY.replace('algo = "td3"', 'algo = "a2c"').replace('reward = "dense"', 'reward = "dense"\npre_tanh_penalty = 0.1').split("[hyperparams]")[0])
-    with pytest.raises(ValueError, match="pre_tanh_penalty is for algo 'td3'"):
+    with pytest.raises(ValueError, match="pre_tanh_penalty: is for algo 'td3'"):
         TrainConfig.load(path)
 
 
@@ -404,10 +405,10 @@ def test_mirror_augment_with_n_step_returns_keeps_each_column_in_order(tmp_path)
 def test_mirror_augment_is_refused_for_a2c(tmp_path):
     path = tmp_path / "a2c.toml"
     path.write_text('algo = "a2c"\nmirror_augment = true\n')
-    with pytest.raises(ValueError, match="mirror_augment is for algo 'td3'"):
+    with pytest.raises(ValueError, match="mirror_augment: is for algo 'td3'"):
         TrainConfig.load(path)
     path.write_text('algo = "td3"\nmirror_augment = true\n[hyperparams]\nn_steps = 0\n')
-    with pytest.raises(ValueError, match="n_steps .* must be >= 1; got 0"):
+    with pytest.raises(ValueError, match="hyperparams.n_steps: .* must be an integer >= 1; got 0"):
         TrainConfig.load(path)
 
 
@@ -449,7 +450,7 @@ def test_a_gated_residual_environment_applies_the_baseline_alone_on_stairs_up():
 
 
 def test_config_refuses_an_unknown_gate_and_a_gate_without_a_residual():
-    with pytest.raises(ValueError, match="residual gate must be one of stairs_up"):
+    with pytest.raises(ValueError, match="residual_gate: must be one of stairs_up, none; got 'ramps'"):
         TrainConfig(algo="td3", residual_scale=0.4, residual_gate="ramps").validate()
     with pytest.raises(ValueError, match="needs a residual policy"):
         TrainConfig(algo="td3", residual_gate="stairs_up").validate()
@@ -460,9 +461,9 @@ def test_config_belly_push_baseline_is_for_a_residual_and_reaches_the_training_w
     from flipperctl.policies.learning.residual import ResidualActionWrapper
     from flipperctl.sim.env import FlipperEnv
 
-    with pytest.raises(ValueError, match="baseline_belly_push is for a residual policy"):
+    with pytest.raises(ValueError, match="baseline_belly_push: is for a residual policy"):
         TrainConfig(algo="td3", baseline_belly_push=True).validate()
-    with pytest.raises(ValueError, match="baseline_belly_push must be true or false"):
+    with pytest.raises(ValueError, match="baseline_belly_push: must be true or false"):
         TrainConfig(algo="td3", residual_scale=0.4, baseline_belly_push="yes").validate()
     TrainConfig(algo="td3", residual_scale=0.4, baseline_belly_push=True).validate()
     env = FlipperEnv(terrain="flat")

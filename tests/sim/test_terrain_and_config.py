@@ -1,4 +1,4 @@
-"""Terrain generators and config validation (issue 2, sections 3 and 5)."""
+"""Terrain generators and the simulator config's validation."""
 
 import numpy as np
 import pytest
@@ -68,10 +68,14 @@ def test_a_family_listed_three_times_is_drawn_about_three_times_as_often():
     [
         ({"robot": {"body": {"mass": -3.0}}}, ["robot.body.mass", "> 0"]),
         ({"terrain": {"family": "moon"}}, ["terrain.family", "stairs_up"]),
-        ({"terrain": {"difficulty": [0.2, 1.5]}}, ["terrain.difficulty", "<= 1.0"]),
+        ({"terrain": {"difficulty": [0.2, 1.5]}}, ["terrain.difficulty", "[0.0, 1.0]", "1.5"]),
+        ({"terrain": {"difficulty": [0.9, 0.1]}}, ["terrain.difficulty", "low <= high"]),
+        ({"terrain": {"mixed_families": ["moon"]}}, ["terrain.mixed_families", "step_up", "moon"]),
         ({"randomization": {"terms": {"gravity_flip": [0, 1]}}}, ["gravity_flip", "allowed", "latency"]),
         ({"physics": {"control_hz": 30}}, ["physics_hz", "multiple"]),
-        ({"traction": {"flat_belt_normals": "yes"}}, ["traction.flat_belt_normals", "true or false"]),
+        ({"randomization": {"enabled": "yes"}}, ["randomization.enabled", "true or false"]),
+        ({"randomization": {"terms": {"mass": [0.0, 1.0]}}}, ["randomization.terms.mass", "> 0"]),
+        ({"sensors": {"heightmap_dropout": 2.0}}, ["sensors.heightmap_dropout", "[0.0, 1.0]"]),
         ({"bogus": 1}, ["bogus", "allowed", "terrain"]),
     ],
 )
