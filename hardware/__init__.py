@@ -15,8 +15,10 @@ Entry points::
             report = ctl.run(duration=5.0)            # or ctl.step() per cycle
 
 ``Plant`` (virtual/plant.py) is what a physics backend implements for the virtual
-devices; ``PerceptionSource`` is where a heightmap comes from; a policy is any
-callable obs -> action with ``blind`` and ``control_hz``.
+devices; ``PerceptionSource`` is where a heightmap comes from; a policy implements
+``Policy`` (flipperctl.policies.runtime.interface: obs -> action, ``blind``,
+``control_hz``, its heightmap, observation layout and action mapping), and
+``flipperctl.policies.runtime.registry.resolve`` turns a name or a path into one.
 """
 
 from .config import BusConfig, HardwareConfig, NodeConfig, SafetyConfig, TimingConfig, UnitsConfig

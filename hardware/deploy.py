@@ -63,7 +63,7 @@ def deploy(
     report["ok"] = not stops
     report["config"] = {
         "interface": config.bus.interface, "channel": config.bus.channel, "bitrate": config.bus.bitrate,
-        "cycle_hz": config.timing.cycle_hz, "control_hz": float(getattr(policy, "control_hz", config.timing.control_hz)),
+        "cycle_hz": config.timing.cycle_hz, "control_hz": float(policy.control_hz),
         "virtual_robot": bool(virtual_robot), "robot_mode": robot_mode if virtual_robot else None,
         "policy": type(policy).__name__, "robot_hash": config.robot.description_hash(),
     }

@@ -1,9 +1,8 @@
-"""The policy interface as the hardware layer sees it, and trivial policies.
+"""Where the policy runs beside the control cycle: a thread, a process of its own, or in place.
 
-A policy is any object with ``__call__(obs: np.ndarray) -> np.ndarray`` (5 values
-in [-1, 1]: four flipper targets and the compliance), ``blind: bool`` and
-``control_hz: float``.  Exported policies come from
-``flipperctl.policies.runtime.exported.load_policy`` (imported only by the CLI, never here).
+The policy interface (:class:`Policy`) and the simple policies (hold, constant,
+sweep) live in ``flipperctl.policies.runtime`` (numpy only) and are re-exported
+here; an exported policy comes from ``flipperctl.policies.runtime.registry``.
 """
 
 from __future__ import annotations
@@ -13,70 +12,16 @@ import multiprocessing
 import os
 import threading
 import time
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 
-from ..onboard.config import CONTROL_HZ
-from ..onboard.observation import ObservationBuilder
+from ..policies.runtime.interface import Policy, PolicyWrapper
+from ..policies.runtime.simple import ConstantPolicy, HoldPolicy, SweepPolicy
 
-
-@runtime_checkable
-class Policy(Protocol):
-    blind: bool
-    control_hz: float
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray: ...
-
+__all__ = ["ConstantPolicy", "HoldPolicy", "Policy", "PolicyRunner", "PolicyWrapper", "ProcessPolicyRunner", "SweepPolicy", "make_policy_runner"]
 
 logger = logging.getLogger(__name__)
-
-_PREVIOUS_ACTION = ObservationBuilder(heightmap=None).slices["previous_action"]
-
-
-class HoldPolicy:
-    """Repeats the previous action (read from the observation), so the flippers
-    hold the targets they have.  At activation the previous action is the measured
-    flipper positions clipped to the action range (as in the simulator's reset)
-    at full stiffness.  The previous-action slice does not depend on the
-    heightmap (it is appended last), so this works for blind and seeing layouts."""
-
-    blind = True
-
-    def __init__(self, control_hz: float = CONTROL_HZ) -> None:
-        self.control_hz = control_hz
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return np.asarray(obs, dtype=np.float32)[_PREVIOUS_ACTION].copy()
-
-
-class ConstantPolicy:
-    """Always the same action (tests, bring-up checks)."""
-
-    def __init__(self, action: np.ndarray | list[float], blind: bool = True, control_hz: float = CONTROL_HZ) -> None:
-        self.action = np.asarray(action, dtype=np.float32).reshape(-1)
-        self.blind = blind
-        self.control_hz = control_hz
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return self.action.copy()
-
-
-class SweepPolicy:
-    """All four flipper targets on a slow sine at full stiffness: a bring-up and
-    benchmark exercise (``amplitude`` in action units, ``period`` in seconds)."""
-
-    blind = True
-
-    def __init__(self, amplitude: float = 0.5, period: float = 4.0, control_hz: float = CONTROL_HZ) -> None:
-        self.amplitude, self.period, self.control_hz = amplitude, period, control_hz
-        self._k = 0
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        t = self._k / self.control_hz
-        self._k += 1
-        a = self.amplitude * float(np.sin(2.0 * np.pi * t / self.period))
-        return np.array([a, a, a, a, 1.0], dtype=np.float32)
 
 
 class PolicyRunner:
@@ -288,5 +233,3 @@ def make_policy_runner(policy: Policy, where: str, nice: int = 0) -> "PolicyRunn
         return PolicyRunner(policy, threaded=where == "thread")
     raise ValueError(f"policy runner must be 'process', 'thread' or 'cycle'; got {where!r}")
 
-
-BUILTIN = {"hold": HoldPolicy, "sweep": SweepPolicy}

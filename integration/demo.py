@@ -15,10 +15,10 @@ from pathlib import Path
 
 
 def _policy_spec(name: str) -> str:
-    from ..policies.runtime.exported import SHIPPED, policy_path
+    """``name`` if the registry resolves it (a clear error now, not after the first course)."""
+    from ..policies.runtime.registry import resolve
 
-    if name in SHIPPED and not (policy_path(name) / "policy.json").exists():
-        raise FileNotFoundError(f"no shipped policy at {policy_path(name)}; give --policy baseline or an exported policy folder")
+    resolve(name)
     return name
 
 
@@ -26,14 +26,11 @@ def run_demo(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     spec = _policy_spec(args.policy)
-    try:
-        from .virtual_demo import demo_over_can
-    except ModuleNotFoundError:  # the virtual-CAN path is not built yet
-        demo_over_can = None
-        print("(virtual CAN demo not available yet: driving the simulator directly)")
-    if args.sim_only or demo_over_can is None:
+    if args.sim_only:
         rows = _demo_sim(spec, args, out)
     else:
+        from .virtual_demo import demo_over_can
+
         rows = demo_over_can(spec, args, out)
     _print_table(rows)
     (out / "summary.json").write_text(json.dumps(rows, indent=1, default=float))

@@ -1,10 +1,10 @@
 """End to end: a policy through the hardware layer, over CAN frames only, on the
-simulator-backed virtual robot (issue 5).
+simulator-backed virtual robot.
 
 `run_over_can` drives one episode: VirtualRobot (lockstep: one physics cycle per
 SYNC) with a SimPlant, a FlipperController with the policy, the SimPerception
 heightmap and the operator speed of that episode.  It returns a record with the
-same fields as policies.evaluation.run_episode, so the two can be compared seed
+same fields as policies.learning.evaluation.run_episode, so the two can be compared seed
 by seed, plus the controller's timing, bus and safety report.
 """
 
@@ -28,7 +28,7 @@ from ..hardware.timing import RateScheduler, TimingStats
 from ..hardware.virtual import VirtualRobot
 from ..hardware.virtual.faults import FaultRelay, FaultSpec
 from ..sim.plant import SimPerception, SimPlant
-from ..policies.runtime.registry import controller_policy
+from ..policies.runtime.registry import resolve
 
 _channels = itertools.count()
 REARM_PATIENCE = 2.0  # s the operator keeps trying to re-arm after a fault cleared
@@ -84,7 +84,7 @@ def run_over_can(
     channel = f"e2e_{os.getpid()}_{next(_channels)}"
     device_channel = channel + "_dev" if faults is not None else channel
     cfg = (hardware_config or HardwareConfig()).with_bus(interface="virtual", channel=channel).validate()
-    policy = controller_policy(policy_spec)
+    policy = resolve(policy_spec)
     if policy_wrapper is not None:
         policy = policy_wrapper(policy)
     speed = plant.info["speed_command"]

@@ -60,9 +60,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "disable everything. Reports period jitter, overruns, TPDO-to-RPDO latency, bus load and every "
                     "safety event.",
         epilog=DEPLOY_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    d.add_argument("--policy", default="hold", metavar="PATH|hold|sweep",
-                   help="an exported policy (loaded with flipperctl.policies.runtime.exported.load_policy), or a built-in: "
-                        "hold (keep the flippers where they are) or sweep (slow sine on all flippers) (default: hold)")
+    d.add_argument("--policy", default="hold", metavar="NAME|PATH",
+                   help="an exported policy folder, or a name: hold (keep the flippers where they are), sweep (slow sine "
+                        "on all flippers), baseline, baseline-belly-push (the hand-made rules) or a shipped policy "
+                        "(shipped, shipped-td3, ...) (default: hold)")
     _common_bus_options(d)
     d.add_argument("--duration", type=float, metavar="S",
                    help="seconds to run; default: until Ctrl-C / SIGTERM (10 s with the in-process virtual robot)")
@@ -122,15 +123,10 @@ def _config(args: argparse.Namespace):
 
 
 def load_policy_arg(spec: str) -> Any:
-    """Built-in name, a shipped policy ('shipped', 'shipped-td3', 'shipped-a2c', 'shipped-td3-ensemble'), 'baseline',
-    or an exported policy path (the inference runtime is imported only here)."""
-    from ..hardware.policy import BUILTIN
+    """The policy ``--policy`` names (policies.runtime.registry: a name or an exported policy's path)."""
+    from ..policies.runtime.registry import resolve
 
-    if spec in BUILTIN:
-        return BUILTIN[spec]()
-    from ..policies.runtime.registry import controller_policy  # lazy: only for a file or a shipped name
-
-    return controller_policy(spec)
+    return resolve(spec)
 
 
 def _stop_on_signals(stop: threading.Event) -> Callable[[], None]:

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
+from ...policies.runtime.interface import PolicyWrapper
 from .. import protocol as p
 
 DIRECTIONS = ("to_controller", "to_devices", "both")
@@ -222,15 +223,12 @@ def _copy(msg: can.Message, data: bytes) -> can.Message:
     )
 
 
-class SlowPolicy:
+class SlowPolicy(PolicyWrapper):
     """A policy that busy-waits ``seconds`` longer on every call (a slow policy must not hold up the cycle)."""
 
     def __init__(self, policy, seconds: float) -> None:
-        self.policy = policy
+        super().__init__(policy)
         self.seconds = seconds
-        self.blind = getattr(policy, "blind", True)
-        self.control_hz = getattr(policy, "control_hz", 20.0)
-        self.heightmap_spec = getattr(policy, "heightmap_spec", None)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         end = time.perf_counter() + self.seconds
@@ -239,16 +237,13 @@ class SlowPolicy:
         return self.policy(obs)
 
 
-class NaNPolicy:
+class NaNPolicy(PolicyWrapper):
     """A policy that returns NaN from call number ``after`` on."""
 
     def __init__(self, policy, after: int = 0) -> None:
-        self.policy = policy
+        super().__init__(policy)
         self.after = after
         self.calls = 0
-        self.blind = getattr(policy, "blind", True)
-        self.control_hz = getattr(policy, "control_hz", 20.0)
-        self.heightmap_spec = getattr(policy, "heightmap_spec", None)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         self.calls += 1

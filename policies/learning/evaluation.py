@@ -129,19 +129,13 @@ def _end_push(env, push: deque) -> dict:
 
 # -- policies by name -----------------------------------------------------------
 def resolve_policy(spec: str, env) -> Policy:
-    """'baseline', 'baseline-belly-push' (with its belly_push rule), 'shipped-td3', 'shipped-a2c',
-    'shipped-td3-ensemble' or a path to an exported policy."""
+    """The policy named ``spec`` (policies.runtime.registry: 'baseline', 'baseline-belly-push',
+    a shipped name or the path of an exported policy) on ``env``'s observation layout,
+    action mapping and control rate."""
+    from ..runtime.registry import resolve
+
     u = env.unwrapped
-    if spec in ("baseline", "baseline-belly-push"):
-        from ..runtime.baseline import BaselineController
-
-        return BaselineController(u.builder, u.mapping, u.config.physics.control_hz, belly_push=spec == "baseline-belly-push")
-    from ..runtime.exported import load_policy, policy_path
-
-    pol = load_policy(policy_path(spec), u.robot)
-    if pol.obs_size != u.builder.size:
-        raise ValueError(f"policy {spec} expects {pol.obs_size} observations, the environment gives {u.builder.size} (blind mismatch?)")
-    return pol
+    return resolve(spec, builder=u.builder, mapping=u.mapping, control_hz=u.config.physics.control_hz, robot=u.robot)
 
 
 def make_eval_env(terrain: str, difficulty, config: dict | None = None, blind: bool = False, render: bool = False):

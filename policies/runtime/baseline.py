@@ -30,6 +30,8 @@ import math
 import numpy as np
 
 from ...onboard import ActionMapping, HeightmapSpec, ObservationBuilder
+from ...robot import DEFAULT_ROBOT, RobotDescription
+from .interface import Policy
 
 # A stair edge: a rise of more than this between two neighbouring heightmap rows.  Above the
 # 0.079 m that the steepest ramp of the courses (38.5 deg) rises per 0.1 m row, below their
@@ -38,15 +40,15 @@ from ...onboard import ActionMapping, HeightmapSpec, ObservationBuilder
 STAIR_EDGE = 0.08  # m
 STEEPEST_RAMP = math.radians(35.0 * 1.1)
 # belly_push: the terrain is taken to touch the belly where it comes this close to the belly's
-# plane, and the flippers then push this far down. On 70 rough-ground courses (seeds 66000+,
-# docs/candidates/eighteenth/rough_probe.py) a 0.02 m margin crossed 61, 0.01 m 53, the plain
-# rules 48; the heightmap's noise is 0.005-0.02 m std per cell, so the median over rows.
+# plane, and the flippers then push this far down. On 70 rough-ground courses (seeds 66000+) a
+# 0.02 m margin crossed 61, 0.01 m 53, the plain rules 48; the heightmap's noise is 0.005-0.02 m std per cell, so the median over rows.
 BELLY_MARGIN = 0.02  # m
 BELLY_PUSH = math.radians(35.0)
 
 
-class BaselineController:
-    """Observation in, action in [-1, 1]^5 out (callable like a policy)."""
+class BaselineController(Policy):
+    """Observation in, action in [-1, 1]^5 out, on the observation layout and action
+    mapping it is built with."""
 
     blind = False
 
@@ -56,7 +58,6 @@ class BaselineController:
         self.builder = builder
         self.mapping = mapping
         self.control_hz = control_hz
-        self.heightmap_spec = builder.heightmap
         spec: HeightmapSpec = builder.heightmap
         gx, gy = spec.cell_centres()
         self._x = gx[:, 0]  # forward position of each heightmap row
@@ -78,6 +79,18 @@ class BaselineController:
         self._front_rows = np.flatnonzero((self._x > 0) & (self._x <= half + self._row_spacing))
         self._belly_cols = np.flatnonzero(np.abs(gy[0]) <= 0.5 * robot.body.width)
         self._track_cols = np.flatnonzero(np.abs(np.abs(gy[0]) - robot.track.y_offset) <= robot.track.width)
+
+    @property
+    def heightmap_spec(self) -> HeightmapSpec:
+        return self.builder.heightmap
+
+    def observation_builder(self, robot: RobotDescription = DEFAULT_ROBOT) -> ObservationBuilder:
+        """A builder of the layout these rules read (its heightmap and action size) for ``robot``."""
+        return ObservationBuilder(robot, self.builder.heightmap, self.mapping.size)
+
+    def action_mapping(self, robot: RobotDescription = DEFAULT_ROBOT) -> ActionMapping:
+        """The action scaling these rules act through, for ``robot``."""
+        return ActionMapping(robot, self.mapping.spec)
 
     def _profile(self, obs: np.ndarray) -> np.ndarray:
         """Terrain height along the heading, one value per heightmap row (rear to front)."""

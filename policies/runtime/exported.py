@@ -25,6 +25,7 @@ import numpy as np
 
 from ...onboard import ActionMapping, ActionSpec, HeightmapSpec, ObservationBuilder
 from ...robot import DEFAULT_ROBOT, RobotDescription
+from .interface import Policy
 
 FORMAT = "flipperctl-policy"
 FORMAT_VERSION = 1
@@ -143,9 +144,10 @@ class _Network:
         return x
 
 
-class ExportedPolicy:
+class ExportedPolicy(Policy):
     """An MLP policy from exported weights, or an ensemble of them (metadata ``ensemble``: the
-    members' outputs are averaged); call it with an observation vector."""
+    members' outputs are averaged); call it with an observation vector.  Its metadata gives
+    the observation layout and the action scaling it was trained with."""
 
     def __init__(self, weights: dict[str, np.ndarray], meta: dict) -> None:
         self.meta = meta
@@ -158,12 +160,12 @@ class ExportedPolicy:
         if members is not None and (not isinstance(members, list) or not members):
             raise PolicyLoadError("the metadata's 'ensemble' must be a non-empty list of networks")
         self.networks = [_Network(weights, m, self.obs_size, self.action_low, self.action_high) for m in (members or [meta])]
-        # A residual policy corrects the baseline controller (policies.residual).
+        # A residual policy corrects the baseline controller (policies.learning.residual).
         self.residual_scale = float(meta.get("residual_scale", 0.0))
         self._builder, self._mapping = self.observation_builder(), self.action_mapping()
         self._baseline = None
         self.residual_gate = meta.get("residual_gate")
-        belly_push = meta.get("baseline_belly_push", False)  # absent in exports made before the rule
+        belly_push = meta.get("baseline_belly_push", False)  # absent: the plain rules
         if not isinstance(belly_push, bool):
             raise PolicyLoadError(f"the metadata's baseline_belly_push must be true or false, got {belly_push!r}")
         if belly_push and self.residual_scale <= 0:
@@ -230,6 +232,7 @@ class ExportedPolicy:
         return ObservationBuilder(robot, self.heightmap_spec, len(self.action_low))
 
     def action_mapping(self, robot: RobotDescription = DEFAULT_ROBOT) -> ActionMapping:
+        """The action scaling this policy was trained with."""
         return ActionMapping(robot, ActionSpec(**self.meta["action"]["spec"]))
 
 

@@ -1,21 +1,76 @@
-"""Policy names for the deploy path: 'baseline', the shipped policies, or an exported folder.
+"""One registry from a policy's name or path to the policy object.
 
-Kept apart from tools/e2e.py so that `flipper deploy --policy PATH` imports
-the inference runtime only (no simulator).
+Every consumer (``flipper eval``, ``flipper deploy``, the demo, the over-CAN runs
+and the tests) resolves a policy here, so one name means one policy everywhere:
+
+- ``baseline``, ``baseline-belly-push``: the hand-made rules (policies.runtime.baseline),
+  without and with the belly-push rule;
+- ``hold``, ``sweep``: the policies without a network (policies.runtime.simple), for
+  bring-up and benchmarks;
+- ``shipped``, ``shipped-td3``, ... (``exported.SHIPPED``): the policies shipped in
+  policies/shipped/;
+- anything else is the path of an exported policy (a folder, or a .safetensors/.json pair).
+
+numpy and safetensors only: the deploy path imports this module.
 """
 
 from __future__ import annotations
 
-from ...onboard import ActionMapping, HeightmapSpec, ObservationBuilder
-from ...robot import DEFAULT_ROBOT
+from pathlib import Path
+
+from ...onboard.action import ActionMapping
+from ...onboard.config import CONTROL_HZ
+from ...onboard.observation import HeightmapSpec, ObservationBuilder
+from ...robot import DEFAULT_ROBOT, RobotDescription
+from .exported import SHIPPED, PolicyLoadError, load_policy, policy_path
+from .interface import Policy
+
+BASELINES = ("baseline", "baseline-belly-push")
+SIMPLE = ("hold", "sweep")
 
 
-def controller_policy(spec: str):
-    """'baseline', 'shipped-td3' / 'shipped-a2c' / 'shipped-td3-ensemble' / 'shipped', or an exported policy folder."""
-    if spec == "baseline":
+class UnknownPolicyError(PolicyLoadError):
+    """A policy name that is neither a known name nor the path of an exported policy."""
+
+
+def names() -> list[str]:
+    """Every policy name the registry knows (a path is accepted besides these)."""
+    return [*BASELINES, *SIMPLE, *SHIPPED]
+
+
+def resolve(
+    spec: str | Path,
+    *,
+    builder: ObservationBuilder | None = None,
+    mapping: ActionMapping | None = None,
+    control_hz: float | None = None,
+    robot: RobotDescription = DEFAULT_ROBOT,
+) -> Policy:
+    """The policy named ``spec`` (see the module docstring) for ``robot``.
+
+    ``builder``, ``mapping`` and ``control_hz`` are those of the environment the
+    policy will run in (the simulator's, in evaluation): the baseline and the simple
+    policies are built on them; an exported policy brings its own and is refused if
+    its observation size differs from ``builder``'s.  Left out: the standard layout
+    with a heightmap, the standard action mapping, each policy's own rate.
+    """
+    name = str(spec)
+    if name in BASELINES:
         from .baseline import BaselineController
 
-        return BaselineController(ObservationBuilder(DEFAULT_ROBOT, HeightmapSpec(), 5), ActionMapping(DEFAULT_ROBOT))
-    from .exported import load_policy, policy_path
+        mapping = mapping or ActionMapping(robot)
+        builder = builder or ObservationBuilder(robot, HeightmapSpec(), mapping.size)
+        extra = {} if control_hz is None else {"control_hz": control_hz}
+        return BaselineController(builder, mapping, belly_push=name == "baseline-belly-push", **extra)
+    if name in SIMPLE:
+        from .simple import HoldPolicy, SweepPolicy
 
-    return load_policy(policy_path(spec))
+        hz = CONTROL_HZ if control_hz is None else control_hz
+        return HoldPolicy(hz) if name == "hold" else SweepPolicy(control_hz=hz)
+    path = policy_path(name)
+    if name not in SHIPPED and not path.exists():
+        raise UnknownPolicyError(f"unknown policy {name!r}: give one of {', '.join(names())} or the path of an exported policy folder")
+    policy = load_policy(path, robot)
+    if builder is not None and policy.obs_size != builder.size:
+        raise ValueError(f"policy {name} expects {policy.obs_size} observations, the environment gives {builder.size} (blind mismatch?)")
+    return policy

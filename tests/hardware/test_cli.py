@@ -82,8 +82,14 @@ def test_policy_argument():
 
     assert isinstance(hc.load_policy_arg("hold"), HoldPolicy)
     assert isinstance(hc.load_policy_arg("sweep"), SweepPolicy)
-    with pytest.raises(Exception):
+    with pytest.raises(ValueError, match="/nonexistent/policy"):
         hc.load_policy_arg("/nonexistent/policy")
+
+
+def test_deploy_refuses_an_unknown_policy_listing_the_names(capsys):
+    assert hc.main(["deploy", "--policy", "shipped-tdd3", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "'shipped-tdd3'" in err and "hold" in err and "baseline-belly-push" in err and "shipped-td3" in err
 
 
 def _export_constant_policy(folder, action, blind: bool):

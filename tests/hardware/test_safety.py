@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from hw_helpers import wait_for
 
-from flipperctl.hardware import ArmingError, ConstantPolicy, HoldPolicy, SafetyState
+from flipperctl.hardware import ArmingError, ConstantPolicy, HoldPolicy, Policy, SafetyState
 from flipperctl.hardware import protocol as p
 from flipperctl.hardware.safety import SafetySupervisor
 from flipperctl.onboard.action import ActionMapping
@@ -196,7 +196,7 @@ def test_estop_from_another_thread(robot, make_controller):
         ctl.supervisor.arm()
 
 
-class _FlakyPolicy:
+class _FlakyPolicy(Policy):
     blind = True
     control_hz = 20.0
 
