@@ -10,17 +10,29 @@ Lifecycle::
     deactivate()  tracks ramp to zero, flippers hold, drives disabled
     cleanup()     NMT pre-operational, heartbeats off, bus down
 
-One cycle (SDO never, PDOs only)::
+One cycle, PDOs only (never an SDO), as ros2_control's controller manager runs
+read -> update -> write::
 
-    SYNC -> wait for the TPDOs -> read -> supervise -> set-points
-    (onboard.FlipperTrajectory) -> safety limits -> RPDOs -> every n-th cycle:
-    estimate (onboard.StateEstimator), observe (onboard.ObservationBuilder),
-    hand the observation to the policy, which runs beside the cycle, in a
-    process of its own (timing.policy_runner; policy.ProcessPolicyRunner), and
-    wait up to timing.policy_wait for its answer; the cycle that finds the answer
-    maps it to new trajectory targets, after its RPDOs. A policy that takes longer
-    than a control period delays its targets and skips control steps (counted),
-    never the cycle. In lockstep (``realtime=False``) the policy runs inside the cycle.
+    read()         SYNC, wait for the TPDOs it triggers, the drives and the IMU into a
+                   CycleSample (with the EMCYs since the last cycle)
+    update()       the safety decision (SafetySupervisor) on that sample and the Command
+                   it allows: set-points from the jerk-limited trajectory
+                   (onboard.FlipperTrajectory) towards the policy's targets, within the
+                   safety limits, or hold and stop
+    write()        the Command as RPDOs
+    step_policy()  every n-th cycle: estimate (onboard.StateEstimator), observe
+                   (onboard.ObservationBuilder) and hand the observation to the policy;
+                   a finished answer becomes the trajectory's targets
+
+The policy step follows write() so that it never sits between the TPDOs and the
+RPDOs: its targets shape the set-points from the next cycle on.  The policy runs
+beside the cycle, in a process of its own (timing.policy_runner;
+policy.ProcessPolicyRunner), and the cycle waits up to timing.policy_wait for its
+answer; a policy that takes longer than a control period delays its targets and
+skips control steps (counted), never the cycle.  In lockstep (``realtime=False``)
+the policy runs inside the cycle.  The policy is anything that implements
+``flipperctl.policies.runtime.interface.Policy``; the controller uses nothing else
+of it.
 
 Usage::
 
@@ -41,12 +53,9 @@ from types import TracebackType
 from typing import Any
 
 import can
-import canopen
 import numpy as np
 
-from ..onboard.action import ActionMapping
 from ..onboard.estimation import StateEstimator
-from ..onboard.observation import HeightmapSpec, ObservationBuilder
 from ..onboard.operator import HeadingHoldOperator
 from ..onboard.state import EstimatedState, SensorReading
 from ..onboard.trajectory import FlipperTrajectory
@@ -54,13 +63,17 @@ from ..robot import FLIPPER_NAMES, TRACK_NAMES
 from . import protocol as p
 from .canbus import CanRecorder, FrameMonitor, GuardedListener, ReceptionGuard, RxStats, open_bus
 from .config import HardwareConfig
-from .devices import Device, Drive, Imu
+from .cycle import Command, CycleSample, PolicyStep
+from .devices import Device, DriveSample, Imu, Drive
 from .errors import BringUpError, BusError, HardwareConfigError, LifecycleError
+from .network import ControllerNetwork, CycleSync
 from .perception import FlatPerception, NoPerception, PerceptionSource
 from .policy import HoldPolicy, Policy, PolicyRunner, ProcessPolicyRunner, make_policy_runner
 from .safety import STOPPED, SafetyState, SafetySupervisor
 from .telemetry import TelemetryWriter
 from .timing import RateScheduler, TimingStats
+
+__all__ = ["ControllerNetwork", "CycleSync", "FlipperController", "Lifecycle"]
 
 logger = logging.getLogger(__name__)
 
@@ -70,81 +83,6 @@ class Lifecycle(str, Enum):
     INACTIVE = "inactive"
     ACTIVE = "active"
     FINALIZED = "finalized"
-
-
-class ControllerNetwork(canopen.Network):
-    """canopen's Network, counting what we send (for the bus load)."""
-
-    def __init__(self, bus: can.BusABC, stats: RxStats, count_tx: bool) -> None:
-        super().__init__(bus)
-        self.stats = stats
-        self.count_tx = count_tx
-        self.tx_dlc: dict[int, int] = {}
-
-    def check(self) -> None:
-        """canopen re-raises the Notifier's last exception from every send, to surface a
-        dead receive thread.  Our ReceptionGuard handles every exception and keeps the
-        thread alive, so raise only if the thread really died."""
-        n = self.notifier
-        if n is not None and n.exception is not None:
-            alive = any(getattr(t, "is_alive", lambda: True)() for t in getattr(n, "_readers", []))
-            if not alive:
-                raise n.exception
-
-    send_timeout = 0.005  # s: a full transmit queue must not block the cycle
-
-    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
-        """canopen's send_message, with a send timeout and counting."""
-        if not self.bus:
-            raise BusError("not connected to a CAN bus")
-        msg = can.Message(is_extended_id=can_id > 0x7FF, arbitration_id=can_id, data=data, is_remote_frame=remote)
-        try:
-            with self.send_lock:
-                self.bus.send(msg, timeout=self.send_timeout)
-        except can.CanError as exc:
-            self.stats.send_errors += 1
-            raise BusError(f"send 0x{can_id:03X} failed: {exc}") from exc
-        self.check()
-        self.stats.sent += 1
-        if self.count_tx:
-            n = len(data)
-            self.tx_dlc[n] = self.tx_dlc.get(n, 0) + 1
-
-
-class CycleSync:
-    """Lets the cycle wait until every TPDO due on this SYNC has arrived."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._event = threading.Event()
-        self.expected: frozenset[int] = frozenset()
-        self._got: set[int] = set()
-        self._since = 0.0
-        self.last_rx = 0.0  # timestamp of the last TPDO of this cycle
-
-    def begin(self, wall_time: float) -> None:
-        with self._lock:
-            self._got.clear()
-            self._event.clear()
-            self._since = wall_time
-            self.last_rx = 0.0
-
-    def arrived(self, cob_id: int, timestamp: float) -> None:
-        with self._lock:
-            if cob_id in self.expected and timestamp >= self._since:
-                self._got.add(cob_id)
-                if timestamp > self.last_rx:
-                    self.last_rx = timestamp
-                if len(self._got) >= len(self.expected):
-                    self._event.set()
-
-    def wait(self, timeout: float) -> bool:
-        return self._event.wait(timeout)
-
-    @property
-    def missing(self) -> frozenset[int]:
-        with self._lock:
-            return self.expected - self._got
 
 
 class FlipperController:
@@ -167,22 +105,20 @@ class FlipperController:
         self.config = config = (config or HardwareConfig()).validate()
         self.robot = config.robot
         self.policy: Policy = policy if policy is not None else HoldPolicy(config.timing.control_hz)
+        if not isinstance(self.policy, Policy):
+            raise TypeError(f"{type(self.policy).__name__} is not a policy: it lacks part of flipperctl.policies.runtime.interface.Policy "
+                            "(subclass it for the default heightmap, observation layout and action mapping)")
         t = config.timing
-        control_hz = float(getattr(self.policy, "control_hz", t.control_hz))
+        control_hz = float(self.policy.control_hz)
         ratio = t.cycle_hz / control_hz
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise HardwareConfigError("timing.cycle_hz", f"{t.cycle_hz} Hz is no integer multiple of the policy's control rate {control_hz} Hz")
         self.decimation = int(round(ratio))
         self.control_dt = 1.0 / control_hz
-        blind = bool(getattr(self.policy, "blind", True))
-        spec = None if blind else getattr(self.policy, "heightmap_spec", None) or HeightmapSpec()
-        self.perception = perception or (NoPerception() if blind else FlatPerception(spec, self.robot))
-        # An exported policy knows the action scaling and observation layout it was trained
-        # with (policies.runtime.ExportedPolicy); anything else gets the defaults.
-        make_mapping = getattr(self.policy, "action_mapping", None)
-        self.mapping = make_mapping(self.robot) if callable(make_mapping) else ActionMapping(self.robot)
-        make_builder = getattr(self.policy, "observation_builder", None)
-        self.builder = make_builder(self.robot) if callable(make_builder) else ObservationBuilder(self.robot, spec, self.mapping.size)
+        # The observation layout and action scaling the policy was trained with, on this robot.
+        self.mapping = self.policy.action_mapping(self.robot)
+        self.builder = self.policy.observation_builder(self.robot)
+        self.perception = perception or (NoPerception() if self.policy.blind else FlatPerception(self.policy.heightmap_spec, self.robot))
         self.estimator = StateEstimator(self.control_dt, self.robot)
         self.trajectory = FlipperTrajectory(t.period, self.robot)
         self.operator = HeadingHoldOperator(speed, heading_gain, robot=self.robot)
@@ -210,6 +146,7 @@ class FlipperController:
         self.torque_limit_sent = self.torque_limit
         self.setpoint = np.zeros(4)
         self.track_command = np.zeros(2)
+        self._track_request: tuple[float, float] = (0.0, 0.0)  # track speeds of the operator at the last answer
         self.network: ControllerNetwork | None = None
         self.drives: dict[str, Drive] = {}
         self.imu: Imu | None = None
@@ -526,16 +463,28 @@ class FlipperController:
         if self.realtime:
             time.sleep(self.config.timing.period)
 
-    # -- the cycle ----------------------------------------------------------------
-    def _samples(self) -> dict[str, Any]:
+    # -- the cycle: read -> update -> write, then the policy -------------------------
+    def _samples(self) -> dict[str, DriveSample]:
         return {n: d.sample for n, d in self.drives.items()}
 
     def _cycle(self) -> None:
+        sample = self.read()
+        command = self.update(sample)
+        self.write(command)
+        self.timing.compute.append(time.perf_counter() - sample.started)
+        self.timing.starts.append(sample.started)
+        step = self.step_policy(sample.reading, command.safety)
+        if self._telemetry is not None:
+            self._record(sample.drives, step)
+        self.cycle_index += 1
+
+    def read(self) -> CycleSample:
+        """SYNC, wait for the TPDOs it triggers, and read them and the EMCYs since the last cycle."""
         net = self.network
         if net is None:
             raise LifecycleError("not configured")
         t = self.config.timing
-        t0 = time.perf_counter()
+        started = time.perf_counter()
         self._sync.begin(time.time())
         self._syncs.append(time.monotonic())
         try:
@@ -546,103 +495,119 @@ class FlipperController:
         # TPDOs long enough that a busy machine cannot change the outcome.
         if not self._sync.wait(t.tpdo_wait if self.realtime else max(t.tpdo_wait, 0.1)):
             self.timing.tpdo_timeouts += 1
-        # -- read
         now = time.monotonic()
-        samples = {n: d.read() for n, d in self.drives.items()}
+        drives = {n: d.read() for n, d in self.drives.items()}
         assert self.imu is not None
         gyro, accel, rpy = self.imu.read()
-        fl = [samples[n] for n in FLIPPER_NAMES]
-        tr = [samples[n] for n in TRACK_NAMES]
-        self.reading = r = SensorReading(
+        fl = [drives[n] for n in FLIPPER_NAMES]
+        tr = [drives[n] for n in TRACK_NAMES]
+        self.reading = SensorReading(
             time=now - self._t0, gyro=gyro, accel=accel, orientation_rpy=rpy,
             flipper_position=np.array([s.position for s in fl]), flipper_velocity=np.array([s.velocity for s in fl]),
             flipper_torque=np.array([s.torque for s in fl]),
             track_position=np.array([s.position for s in tr]), track_velocity=np.array([s.velocity for s in tr]),
         )
-        # -- supervise
         emcy = []
         for d in self.devices:
             while d.emcy:
                 e = d.emcy.popleft()
                 emcy.append((d.name, e.code, p.describe_error(e.code)))
+        return CycleSample(started, now, drives, self.reading, emcy)
+
+    def update(self, sample: CycleSample) -> Command:
+        """The safety decision on ``sample`` and the command it allows: while armed, set-points
+        towards the policy's targets; otherwise the flippers hold and the tracks stop."""
         sup = self.supervisor
-        sup.check(now, [d.health for d in self.devices], samples, emcy, self._syncs)
+        sup.check(sample.monotonic, [d.health for d in self.devices], sample.drives, sample.emcy, self._syncs)
         for name in list(self._enabled):
-            if samples[name].state != p.OPERATION_ENABLED:
-                sup.drive_left_enabled(name, samples[name].state)
+            if sample.drives[name].state != p.OPERATION_ENABLED:
+                sup.drive_left_enabled(name, sample.drives[name].state)
         state = sup.state
-        # -- set-points and safety
-        if state == SafetyState.ARMED:
-            self._hold = None
-            if self._policy_running:
-                pos, _ = self.trajectory.step()
-                tracks = sup.limit_tracks(*self._track_request, t.period)
-            else:
-                # Enabling: until a drive reports OPERATION ENABLED its set-point follows its
-                # measured position (a sagging flipper would otherwise meet a stale target at
-                # enable), through the jerk-limited generator: a noisy encoder never makes
-                # the CSP target jump faster than the flipper may move.
-                target = self.trajectory.target.copy()
-                for i, name in enumerate(FLIPPER_NAMES):
-                    if name not in self._enabled:
-                        target[i] = r.flipper_position[i]
-                self.trajectory.set_target(target)
-                pos, _ = self.trajectory.step()
-                pos = np.asarray(pos)
-                tracks = sup.limit_tracks(0.0, 0.0, t.period)
-            setpoint, torque_limit = sup.limit_flippers(pos, self.torque_limit)
-            cws = {}
-            for name, s in samples.items():
-                cws[name] = p.controlword_towards(s.state, p.OPERATION_ENABLED)
-                if s.state == p.OPERATION_ENABLED and name not in self._enabled:
-                    self._enabled.add(name)
+        command = self._armed_command(sample) if state == SafetyState.ARMED else self._stopped_command(sample, state)
+        self.setpoint, self.torque_limit_sent, self.track_command = command.flipper_setpoint, command.torque_limit, command.track_command
+        return command
+
+    def _armed_command(self, sample: CycleSample) -> Command:
+        sup, period = self.supervisor, self.config.timing.period
+        self._hold = None
+        if self._policy_running:
+            pos, _ = self.trajectory.step()
+            tracks = sup.limit_tracks(*self._track_request, period)
         else:
-            self._policy_running = False
-            self._enabled.clear()
-            if self._hold is None:
-                self._hold = r.flipper_position.copy()
-                sup.reset_tracks()
-                self.trajectory.reset(self._hold)
-            setpoint, torque_limit = sup.limit_flippers(self._hold, self.torque_limit)
-            tracks = np.zeros(2)
-            if state in STOPPED and self._fault_reset_phase == 0:
-                cws = {n: int(p.Controlword.QUICK_STOP) for n in samples}
-            else:
-                cws = {n: int(p.Controlword.DISABLE_VOLTAGE) for n in samples}
-                if self._fault_reset_phase == 2:
-                    cws = {n: int(p.Controlword.FAULT_RESET) if s.state == p.FAULT else cws[n] for n, s in samples.items()}
-        self.setpoint, self.torque_limit_sent, self.track_command = setpoint, torque_limit, tracks
-        # -- write
+            # Enabling: until a drive reports OPERATION ENABLED its set-point follows its
+            # measured position (a sagging flipper would otherwise meet a stale target at
+            # enable), through the jerk-limited generator: a noisy encoder never makes
+            # the CSP target jump faster than the flipper may move.
+            target = self.trajectory.target.copy()
+            for i, name in enumerate(FLIPPER_NAMES):
+                if name not in self._enabled:
+                    target[i] = sample.reading.flipper_position[i]
+            self.trajectory.set_target(target)
+            pos, _ = self.trajectory.step()
+            pos = np.asarray(pos)
+            tracks = sup.limit_tracks(0.0, 0.0, period)
+        setpoint, torque_limit = sup.limit_flippers(pos, self.torque_limit)
+        cws = {}
+        for name, s in sample.drives.items():
+            cws[name] = p.controlword_towards(s.state, p.OPERATION_ENABLED)
+            if s.state == p.OPERATION_ENABLED:
+                self._enabled.add(name)
+        return Command(SafetyState.ARMED, cws, setpoint, torque_limit, tracks)
+
+    def _stopped_command(self, sample: CycleSample, state: SafetyState) -> Command:
+        """Flippers hold where they were when the robot stopped being armed; tracks at zero;
+        the drives in quick stop while a stop is latched, else voltage off (and, in the
+        second phase of reset_faults, a fault reset for each drive in FAULT)."""
+        self._policy_running = False
+        self._enabled.clear()
+        if self._hold is None:
+            self._hold = sample.reading.flipper_position.copy()
+            self.supervisor.reset_tracks()
+            self.trajectory.reset(self._hold)
+        setpoint, torque_limit = self.supervisor.limit_flippers(self._hold, self.torque_limit)
+        if state in STOPPED and self._fault_reset_phase == 0:
+            cws = {n: int(p.Controlword.QUICK_STOP) for n in sample.drives}
+        else:
+            cws = {n: int(p.Controlword.DISABLE_VOLTAGE) for n in sample.drives}
+            if self._fault_reset_phase == 2:
+                cws = {n: int(p.Controlword.FAULT_RESET) if s.state == p.FAULT else cws[n] for n, s in sample.drives.items()}
+        return Command(state, cws, setpoint, torque_limit, np.zeros(2))
+
+    def write(self, command: Command) -> None:
+        """The RPDOs: every drive's controlword and set-point (the flippers' with the torque limit)."""
+        name = ""
         try:
             for i, name in enumerate(FLIPPER_NAMES):
-                self.drives[name].write(cws[name], float(setpoint[i]), torque_limit)
+                self.drives[name].write(command.controlwords[name], float(command.flipper_setpoint[i]), command.torque_limit)
             for i, name in enumerate(TRACK_NAMES):
-                self.drives[name].write(cws[name], float(tracks[i]))
+                self.drives[name].write(command.controlwords[name], float(command.track_command[i]))
         except BusError as exc:  # the drives will see our heartbeat go, too; keep trying
-            sup.trip(SafetyState.QUICK_STOP, f"RPDO not sent: {exc}", name)
+            self.supervisor.trip(SafetyState.QUICK_STOP, f"RPDO not sent: {exc}", name)
         sent = time.time()
         if self._sync.last_rx > 0:
             self.timing.latency.append(sent - self._sync.last_rx)
-        self.timing.compute.append(time.perf_counter() - t0)
-        self.timing.starts.append(t0)
-        # -- policy, every n-th cycle, after the write: off the TPDO-to-RPDO path.  Its
-        # targets shape the set-points from the next cycle on (one cycle of latency,
-        # inside the simulator's randomised 0-40 ms), or later if it is slow.
-        policy_step = self._policy_running and state == SafetyState.ARMED and self.cycle_index % self.decimation == 0
+
+    def step_policy(self, reading: SensorReading, safety: SafetyState) -> PolicyStep:
+        """While armed: every n-th cycle, estimate, observe and hand the observation to the
+        policy; every cycle, map a finished answer to new trajectory targets.
+
+        It runs after write(), off the TPDO-to-RPDO path: its targets shape the set-points
+        from the next cycle's update() on (one cycle of latency, inside the simulator's
+        randomised 0-40 ms), or later if the policy is slow."""
+        armed = self._policy_running and safety == SafetyState.ARMED
+        due = armed and self.cycle_index % self.decimation == 0
         invalid = None
-        if policy_step:
-            invalid = self._policy_step(r)
+        if due:
+            invalid = self._observe(reading)
             if invalid is None and self._runner is not None:
                 # A fast policy answers within timing.policy_wait and is used from the next
                 # cycle on, as if it ran here; a slower one is picked up by a later cycle.
-                self._runner.wait(t.policy_wait if self.realtime else None)
-        if self._policy_running and state == SafetyState.ARMED:
+                self._runner.wait(self.config.timing.policy_wait if self.realtime else None)
+        if armed:
             invalid = invalid or self._apply_policy_answer()
-        if self._telemetry is not None:
-            self._record(samples, invalid, policy_step)
-        self.cycle_index += 1
+        return PolicyStep(due, invalid)
 
-    def _policy_step(self, r: SensorReading) -> str | None:
+    def _observe(self, r: SensorReading) -> str | None:
         """Estimate, observe and hand the observation to the policy; returns why
         there is no new action this step, if it is known now."""
         self.estimate = est = self.estimator.update(r)
@@ -679,9 +644,7 @@ class FlipperController:
         self.policy_answers += 1
         return invalid
 
-    _track_request: tuple[float, float] = (0.0, 0.0)
-
-    def _record(self, samples: dict[str, Any], invalid: str | None, policy_step: bool) -> None:
+    def _record(self, samples: dict[str, DriveSample], step: PolicyStep) -> None:
         r = self.reading
         assert self._telemetry is not None
         self._telemetry.write({
@@ -692,7 +655,7 @@ class FlipperController:
             "track_position": r.track_position, "track_velocity": r.track_velocity, "track_command": self.track_command,
             "gyro": r.gyro, "accel": r.accel, "rpy": r.orientation_rpy,
             "roll_estimate": self.estimate.roll, "pitch_estimate": self.estimate.pitch,
-            "action": self.action, "policy_step": policy_step, "invalid_action": invalid or "",
+            "action": self.action, "policy_step": step.due, "invalid_action": step.invalid or "",
             "latency_ms": (self.timing.latency[-1] * 1e3) if self.timing.latency else float("nan"),
         })
 
