@@ -188,9 +188,9 @@ class ActorWarmupCallback(BaseCallback):
     A residual policy starts as the baseline controller, but its critic starts
     random: the first advantages are noise, and RMSprop turns even a small noisy
     gradient into a full-size step, so the actor drifts away from the baseline
-    before the critic can tell it anything (without a warm-up, the first
-    a2c_residual_zero_climb run fell from the baseline's 67% held-out success to
-    37% in 75k steps). Residual policy
+    before the critic can tell it anything (without a warm-up, a residual A2C
+    falls from the baseline's held-out success of about 67% to under 40% within
+    75k steps). Residual policy
     learning burns the critic in first (Silver et al., 2018); here the actor's
     parameters take no gradient until ``steps``.
     """

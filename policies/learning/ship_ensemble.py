@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--member", action="append", required=True, metavar="FOLDER@STEPS", help="an exported policy and the checkpoint it was exported at (repeat)")
     ap.add_argument("--evals", default=None, help="folder of evaluation results (NAME_SUITE.json) to ship with it")
     ap.add_argument("--eval-name", default=None, help="the ensemble's name in those results (default: --name)")
-    ap.add_argument("--note", default=None, help="a paragraph for the README (for example how it was chosen)")
+    ap.add_argument("--note", default=None, help="a paragraph for the card's Figures section: how the ensemble was chosen and what it reaches")
     args = ap.parse_args(argv)
     members = [parse_member(m) for m in args.member]
     out = SHIPPED_DIR / args.name
@@ -101,13 +101,13 @@ def readme(name: str, members: list[dict], baseline: float, evals: dict, note: s
 
     m0 = members[0]
     lines = [
-        f"# Shipped policy `{name}`",
+        f"# `{name}`",
         "",
         f"An ensemble of {len(members)} {m0['algo'].upper()} policies on `{m0['env']}`, reward `{m0['reward']}`, one config, "
         f"seeds {', '.join(str(m['seed']) for m in members)}. The runtime averages the members' networks (each as exported"
         + (", mirror-averaged" if all(m["mirror_average"] for m in members) else "")
         + ") and, for a residual policy, adds the baseline controller: action = baseline + scale * mean of the members' "
-        "outputs (policies/runtime.py).",
+        "outputs (policies/runtime/exported.py).",
         "",
         "| seed | trained (steps, wall time) | exported checkpoint | machine |",
         "|---|---|---|---|",
@@ -115,7 +115,9 @@ def readme(name: str, members: list[dict], baseline: float, evals: dict, note: s
         "",
         f"The baseline controller reaches {100 * baseline:.0f}% on the members' held-out seeds (the dashed line in learning_curve.png).",
         "",
-        "Reproduce (same machine and versions; each member's members/seedS_STEPS/training.json has them). Each run stops at the "
+        "## Reproduce",
+        "",
+        "Same machine and versions (each member's members/seedS_STEPS/training.json has them). Each run stops at the "
         "config's wall-time limit (max_minutes), so how far it gets depends on the machine's load; the exported checkpoints "
         "are at fixed step counts, which a seeded run reaches with the same weights:",
         "",
@@ -133,6 +135,8 @@ def readme(name: str, members: list[dict], baseline: float, evals: dict, note: s
     lines += [
         f"python -m flipperctl.policies.learning.ship_ensemble --name {name} " + " ".join(f"--member {s}" for s in exports),
         "```",
+        "",
+        "## Figures",
         "",
         *([note, ""] if note else []),
         "Files: policy.safetensors + policy.json (the export the robot loads: all members' weights), "

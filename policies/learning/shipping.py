@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eval-name", default=None, help="the policy's name in those results (default: --name)")
     ap.add_argument("--mirror-average", action="store_true", help="export it mirror-averaged (left-right symmetric; policies.runtime)")
     ap.add_argument("--residual-gate", default=None, metavar="GATE", help="export a residual policy with this gate (policies.gates; stairs_up: the baseline alone on a flight of stairs up)")
-    ap.add_argument("--note", default=None, help="a paragraph for the README (for example what changed since training)")
+    ap.add_argument("--note", default=None, help="a paragraph for the card's Figures section: how the policy was chosen and what it reaches")
     args = ap.parse_args(argv)
     run = Path(args.run)
     model, vn, step = choose(run, args.checkpoint)
@@ -135,7 +135,7 @@ def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | Non
     how = {"best": "the one with the highest held-out success during training, seeds 10000+; the evaluation suites use 20000+",
            "final": "the run's final model"}.get(which, "the step count given with --checkpoint; the held-out seeds are 10000+, the evaluation suites 20000+")
     lines = [
-        f"# Shipped policy `{name}`",
+        f"# `{name}`",
         "",
         f"{meta['algo'].upper()} on `{meta['env']}`, reward `{meta['reward']}`, seed {meta['seed']}, "
         f"trained for {meta.get('timesteps')} steps in {meta.get('wall_seconds', 0) / 60:.0f} min of wall time "
@@ -146,7 +146,9 @@ def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | Non
            f"{100 * meta['baseline_held_out_success']:.0f}% on the same held-out seeds "
            "(the dashed line in learning_curve.png)." if meta.get("baseline_held_out_success") is not None else ""),
         "",
-        "Reproduce (same machine and versions; see training.json for them). The run stops at the config's wall-time "
+        "## Reproduce",
+        "",
+        "Same machine and versions (training.json). The run stops at the config's wall-time "
         f"limit (max_minutes), so how far it gets depends on the machine's load; {where}",
         "",
         "```bash",
@@ -155,10 +157,12 @@ def readme(name: str, meta: dict, step: int | None, evals: dict, note: str | Non
         + (" --mirror-average" if mirror_average else "") + (f" --residual-gate {residual_gate}" if residual_gate else ""),
         "```",
         "",
+        "## Figures",
+        "",
         *(["Exported mirror-averaged: the runtime averages the network's output with its mirrored output on the "
-           "mirrored observation, so the policy acts left-right symmetrically (policies/runtime.py).", ""] if mirror_average else []),
+           "mirrored observation, so the policy acts left-right symmetrically (policies/runtime/exported.py).", ""] if mirror_average else []),
         *([f"Exported with the residual gate `{residual_gate}`: where it is shut the baseline controller acts alone, whatever "
-           "the network asks (policies/gates.py).", ""] if residual_gate else []),
+           "the network asks (policies/runtime/gates.py).", ""] if residual_gate else []),
         *([note, ""] if note else []),
         "Files: policy.safetensors + policy.json (the export the robot loads), "
         "training.json (command, the full training config, versions, machine), evaluations.json and learning_curve.png (held-out "
