@@ -28,7 +28,7 @@ test-all: $(STAMP)
 	$(PY) -m pytest -q -n auto -m "slow or not slow"
 
 bench: $(STAMP)
-	$(VENV)/bin/flipper bench sim --json
+	$(VENV)/bin/flipper bench sim
 
 clean-venv:
 	rm -rf $(VENV)

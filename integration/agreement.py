@@ -1,28 +1,24 @@
-"""Simulator-only evaluation vs the same policy over CAN (issue 5, section 2), a script.
+"""Simulator-only evaluation against the same policy over CAN.
 
 For each seed, the same course, randomisation and start pose are driven twice:
 once by `flipper eval`'s episode runner straight in the simulator, once through
 the hardware layer over the virtual CAN bus on the simulator-backed robot
 (lockstep).  Prints both success rates, the per-seed disagreements and the
-sim-to-real gap on the `shifted` plant; writes a JSON file.
+sim-to-real gap on the `shifted` plant; records them in benchmarks/agreement.json.
 
-    python -m flipperctl.integration.agreement --policy shipped --seeds 60 --workers 2 --out out/agreement.json --markdown BENCHMARKS.md
+    flipper bench agreement --seeds 30 --workers 1
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import shlex
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
-
 import numpy as np
 
-from ..policies.learning.evaluation import load_suite, make_eval_env, resolve_policy, run_episode
-from ..policies.runtime.exported import SHIPPED
-from .over_can import run_over_can
+from .benchmark_report import ROOT, measure
 
 
 NOISE_SEED_OFFSET = 1_000_000
@@ -30,6 +26,9 @@ NOISE_SEED_OFFSET = 1_000_000
 
 def _episodes(policy: str, suite_name: str, seeds: list[int]) -> list[dict]:
     """Both runs of each seed in ``seeds``: one row per seed."""
+    from ..policies.learning.evaluation import load_suite, make_eval_env, resolve_policy, run_episode
+    from .over_can import run_over_can
+
     suite = load_suite(suite_name)
     entry = suite["entry"][0]
     env = make_eval_env(entry["terrain"], entry["difficulty"], entry.get("config"))
@@ -84,64 +83,28 @@ def compare(policy: str, suite_name: str, seeds: int, first_seed: int, workers: 
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policy", default="shipped", help="'shipped', 'baseline' or an exported policy folder")
-    ap.add_argument("--seeds", type=int, default=20)
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--policy", default="shipped", help="'shipped', 'baseline' or an exported policy folder (default: shipped)")
+    ap.add_argument("--seeds", type=int, default=30, help="seeds per suite (default: 30)")
     ap.add_argument("--first-seed", type=int, default=20000, help="first seed (default: nominal's held-out seeds)")
     ap.add_argument("--suites", nargs="+", default=["nominal", "shifted"])
     ap.add_argument("--workers", type=int, default=1, help="processes per suite (default: 1)")
-    ap.add_argument("--out", default="out/agreement.json")
-    ap.add_argument("--markdown", default=None, metavar="FILE", help="also write the section into this file (e.g. BENCHMARKS.md)")
-    args = ap.parse_args(argv)
-    from .benchmarks_md import arguments, machine_line, update_section
+    ap.add_argument("--out", default=str(ROOT / "agreement.json"), help="result file (default: benchmarks/agreement.json)")
 
-    machine = machine_line()
-    results = [compare(args.policy, s, args.seeds, args.first_seed, args.workers) for s in args.suites]
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(results, indent=1))
+
+def run(args: argparse.Namespace, command: str) -> int:
+    results = measure("agreement", command, lambda: [compare(args.policy, s, args.seeds, args.first_seed, args.workers) for s in args.suites], args.out)
     for r in results:
         print(f"{r['suite']}: sim {100 * r['sim_success_rate']:.0f}%  over CAN {100 * r['can_success_rate']:.0f}%  "
               f"(difference {r['difference_points']:+.0f} points, {len(r['disagreements'])} seeds disagree)")
-    if args.markdown:
-        update_section(Path(args.markdown), SECTION, section(results, machine, arguments(argv)))
     return 0
 
 
-SECTION = "## Simulator vs over CAN, and the sim-to-real gap (issue 5)"
-
-
-def section(results: list[dict], machine: str, argv: str) -> str:
-    lines = [SECTION, "", f"Command: `python -m flipperctl.integration.agreement {argv}`", "", f"Machine: {machine}.", "",
-             "Each seed's course, randomisation and start pose driven twice: by `flipper eval`'s episode runner in the "
-             "simulator, and through the hardware layer over the virtual CAN bus on the simulator-backed robot (lockstep). "
-             "The over-CAN run has the same course, dynamics and start but its own sensor-noise stream, so as a control the "
-             "simulator also drives each seed a second time with another noise stream (`noise_seed`): the seeds whose outcome "
-             "flips on noise alone.", "",
-             *[f"Policy `{name}`: policies/shipped/{SHIPPED[name]} (its README says how it was trained).\n"
-               for name in dict.fromkeys(r["policy"] for r in results) if name in SHIPPED],
-             "| plant | policy | seeds | simulator only | over CAN | difference | seeds that disagree | simulator, other noise | seeds that flip on noise alone |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for r in results:
-        lines.append(f"| {r['suite']} | {r['policy']} | {r['seeds']} | {100 * r['sim_success_rate']:.0f}% | {100 * r['can_success_rate']:.0f}% | "
-                     f"{r['difference_points']:+.0f} points | {len(r['disagreements'])} | {100 * r['sim_resampled_success_rate']:.0f}% | {r['noise_flips']} |")
-    nominal = next((r for r in results if r["suite"].startswith("nominal")), None)
-    shifted = next((r for r in results if r["suite"] == "shifted"), None)
-    if nominal and shifted:
-        lines += ["", f"Sim-to-real gap (nominal plant vs the shifted stand-in for the real robot, both over CAN): "
-                  f"{100 * nominal['can_success_rate']:.0f}% -> {100 * shifted['can_success_rate']:.0f}% "
-                  f"({100 * (shifted['can_success_rate'] - nominal['can_success_rate']):+.0f} points)."]
-        gap = paired_gap(nominal, shifted)
-        if gap:
-            lines += [f"A seed draws the same course on both plants, so the gap is paired: over CAN, {gap['can_lost']} seeds reach "
-                      f"the goal on the nominal plant and fail on the shifted one, {gap['can_gained']} the reverse; in the "
-                      f"simulator alone {gap['sim_lost']} and {gap['sim_gained']} (of {gap['seeds']} seeds)."]
-    for r in results:
-        for d in r["disagreements"]:
-            lines.append(f"- {r['suite']} seed {d['seed']} ({d['terrain']}, difficulty {d['difficulty']:.2f}): simulator "
-                         f"{'reached the goal' if d['sim_success'] else 'failed'}, over CAN {'reached the goal' if d['can_success'] else 'failed'}"
-                         + (" (safety stop)" if d["can_safety_stopped"] else ""))
-    return "\n".join(lines) + "\n"
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m flipperctl.integration.agreement", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(ap)
+    args = ap.parse_args(argv)
+    return run(args, shlex.join([*ap.prog.split(), *(sys.argv[1:] if argv is None else argv)]))
 
 
 def paired_gap(nominal: dict, shifted: dict) -> dict | None:

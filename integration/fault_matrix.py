@@ -1,4 +1,4 @@
-"""The fault-injection matrix (issue 5, section 3), a script.
+"""The fault-injection matrix.
 
 Each scenario runs the baseline controller (or a shipped policy) through the
 hardware layer on the simulator-backed virtual robot, in real time, with one
@@ -14,13 +14,13 @@ and the script checks it:
 - always: no flipper beyond its soft limits, and a complete CAN log (every
   frame the controller sent and received is in the log file).
 
-    python -m flipperctl.integration.fault_matrix --out out/faults   # writes results.json and faults.md
+    flipper bench faults --rt-priority 50   # records benchmarks/fault_matrix.json, CAN logs in out/faults
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import shlex
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -32,10 +32,9 @@ import numpy as np
 from ..hardware.safety import stop_events, stop_message
 from ..hardware.virtual.faults import FaultSpec, NaNPolicy, SlowPolicy
 from ..robot import DEFAULT_ROBOT
-from .over_can import run_over_can
+from .benchmark_report import ROOT, measure
 
 ONSET = 2.0  # s after the drives are enabled
-SECTION = "## Fault injection (issue 5)"
 
 
 @dataclass
@@ -98,6 +97,8 @@ def log_check(path: Path, sniffed: list[can.Message]) -> tuple[bool, int, int]:
 
 def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", seed: int = 0, max_seconds: float = 25.0, log_dir: Path | None = None) -> dict:
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="faults_"))
+    from .over_can import run_over_can
+
     log = log_dir / (sc.name.replace(" ", "_").replace("%", "pct").replace("(", "").replace(")", "").replace("+", "") + ".blf")
     rec = run_over_can(policy, terrain, 0.0, seed, max_seconds=max_seconds, can_log=log, faults=sc.faults, policy_wrapper=sc.policy_wrapper,
                        realtime=True, sniff=True, rearm=sc.expect == "recover")
@@ -197,50 +198,42 @@ def markdown(results: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def section(results: list[dict], argv: str, machine: str, policy: str, scheduling: str = "normal scheduling") -> str:
-    passed = sum(r["passed"] for r in results)
-    return "\n".join([
-        SECTION, "",
-        f"Command: `python -m flipperctl.integration.fault_matrix {argv}`", "",
-        f"Machine: {machine}. Policy `{policy}` on a flat course through the hardware layer, virtual robot and "
-        f"controller in real time ({scheduling}); the fault starts {ONSET:.0f} s after the drives are enabled (FaultRelay between the "
-        "controller's and the devices' channels, or a policy wrapper). Every scenario also checks that no flipper "
-        "left its soft limits and that the CAN log holds every frame an independent listener saw on the controller's channel.", "",
-        f"{passed} of {len(results)} scenarios behaved as expected.", "",
-        markdown(results),
-        "Notes: " + " ".join(f"*{r['scenario']}*: {r['note']}." for r in results if r["note"]), "",
-    ])
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--out", default=str(ROOT / "fault_matrix.json"), help="result file (default: benchmarks/fault_matrix.json)")
+    ap.add_argument("--logs", default="out/faults", help="folder for the scenarios' CAN logs (default: out/faults)")
+    ap.add_argument("--policy", default="baseline", help="'baseline' or an exported policy / shipped name")
+    ap.add_argument("--only", default=None, help="run only scenarios whose name contains this")
+    ap.add_argument("--rt-priority", type=int, default=0, help="run under SCHED_FIFO at this priority, as on the robot (default: 0, normal scheduling)")
+
+
+def run(args: argparse.Namespace, command: str) -> int:
+    from ..hardware.timing import set_realtime_priority
+
+    fifo = set_realtime_priority(args.rt_priority)
+    logs = Path(args.logs)
+    logs.mkdir(parents=True, exist_ok=True)
+
+    def matrix() -> dict:
+        results = []
+        for sc in scenarios():
+            if args.only and args.only not in sc.name:
+                continue
+            r = run_scenario(sc, args.policy, log_dir=logs)
+            print(f"{'PASS' if r['passed'] else 'FAIL'}  {sc.name}: {r['message'] or ('goal' if r['success'] else 'no goal')}  {r['checks']}", flush=True)
+            results.append(r)
+        return {"policy": args.policy, "scheduling": f"SCHED_FIFO {args.rt_priority}" if fifo else "normal scheduling", "onset_s": ONSET,
+                "scenarios": results}
+
+    res = measure("fault_matrix", command, matrix, args.out)
+    print(markdown(res["scenarios"]))
+    return 0 if all(r["passed"] for r in res["scenarios"]) else 1
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", default="out/faults", help="folder for results.json, faults.md and the CAN logs")
-    ap.add_argument("--policy", default="baseline", help="'baseline' or an exported policy / shipped name")
-    ap.add_argument("--only", default=None, help="run only scenarios whose name contains this")
-    ap.add_argument("--markdown", default=None, metavar="FILE", help="also write the table into this file's fault section (e.g. BENCHMARKS.md)")
-    ap.add_argument("--rt-priority", type=int, default=0, help="run under SCHED_FIFO at this priority, as on the robot (default: 0, normal scheduling)")
+    ap = argparse.ArgumentParser(prog="python -m flipperctl.integration.fault_matrix", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(ap)
     args = ap.parse_args(argv)
-    from ..hardware.timing import set_realtime_priority
-    from .benchmarks_md import arguments, machine_line, update_section
-
-    machine = machine_line()
-    fifo = set_realtime_priority(args.rt_priority)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    results = []
-    for sc in scenarios():
-        if args.only and args.only not in sc.name:
-            continue
-        r = run_scenario(sc, args.policy, log_dir=out)
-        print(f"{'PASS' if r['passed'] else 'FAIL'}  {sc.name}: {r['message'] or ('goal' if r['success'] else 'no goal')}  {r['checks']}", flush=True)
-        results.append(r)
-    (out / "results.json").write_text(json.dumps(results, indent=1, default=str))
-    (out / "faults.md").write_text(markdown(results))
-    print(markdown(results))
-    if args.markdown:
-        update_section(Path(args.markdown), SECTION, section(results, arguments(argv), machine, args.policy,
-                                                             f"SCHED_FIFO {args.rt_priority}" if fifo else "normal scheduling"))
-    return 0 if all(r["passed"] for r in results) else 1
+    return run(args, shlex.join([*ap.prog.split(), *(sys.argv[1:] if argv is None else argv)]))
 
 
 if __name__ == "__main__":

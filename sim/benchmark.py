@@ -1,4 +1,4 @@
-"""Simulator throughput: our environment against raw pybullet stepping.
+"""Simulator throughput: our environment against raw pybullet stepping (`flipper bench sim`).
 
 Both rates come from the same run, robot and courses.  The env rate is
 FlipperEnv.step with everything (belt traction, sensors, filters, heightmap,
@@ -6,22 +6,19 @@ observation).  The raw rate is pybullet's stepSimulation alone, in a tight
 loop, from the states the env itself visits: every ``RAW_EVERY`` env steps the
 engine state is saved, stepped ``RAW_STEPS`` times with no Python work, and
 restored, so the env goes on from where it was.  The engine's cost depends on
-the state (contacts, which terrain boxes are near), and the robot parked at
-the start of a course costs it more than the robot driving (180-300 us against
-110-250 us per step on this machine): an earlier version of this benchmark
-measured the raw rate only there, which flattered the ratio (0.66 against
-0.3-0.5 from the visited states).  That figure is still reported, as
+the state (contacts, which terrain boxes are near): the robot parked at the
+start of a course costs it more than the robot driving, so a reference taken
+only there would flatter the ratio.  That figure is reported beside it, as
 ``raw_physics_steps_per_s_at_start``.
 
 ``ratio`` = env steps/s x physics steps per env step / raw physics steps/s.
 ``time_shares`` splits an env step's wall time between its parts with
 perf_counter wrappers (a profiler would inflate the Python parts).
+The command line records the figures in benchmarks/sim_throughput.json.
 """
 
 from __future__ import annotations
 
-import os
-import platform
 import time
 from collections import defaultdict
 from contextlib import contextmanager
@@ -147,7 +144,6 @@ def run(seconds: float = 10.0, terrain: str = "mixed", seed: int = 0, repeats: i
     """Median of ``repeats`` measurements, each on its own seed's courses."""
     if seconds <= 0 or repeats < 1:
         raise ValueError(f"seconds must be > 0 and repeats >= 1, got seconds={seconds}, repeats={repeats}")
-    load = round(os.getloadavg()[0], 2)
     env = FlipperEnv(terrain=terrain)
     try:
         raws, starts, envs, eps = [], [], [], 0
@@ -178,50 +174,7 @@ def run(seconds: float = 10.0, terrain: str = "mixed", seed: int = 0, repeats: i
             "raw_sampling": f"{RAW_STEPS} engine steps every {RAW_EVERY} env steps, state saved and restored",
             "episodes_reset_during_run": eps,
             "time_shares": shares,
-            "machine": f"{os.cpu_count()} cores, {platform.machine()}, Python {platform.python_version()}",
-            "load_at_start": load,
         }
     finally:
         env.close()
 
-
-TARGETS = {"ratio": 0.70, "env_steps_per_s": 600.0}
-SECTION = "## Simulator throughput (issue 2)"  # its heading in BENCHMARKS.md
-
-
-def markdown(res: dict, command: str) -> str:
-    ok = {k: res[k] >= v for k, v in TARGETS.items()}
-    sh = res["time_shares"]
-    engine = sh["pybullet stepSimulation"]
-    return "\n".join([
-        SECTION,
-        "",
-        f"Command: `{command}`",
-        "",
-        f"Machine: {res['machine']}, one process (one core); load average {res.get('load_at_start', 'n/a')} at start.",
-        "",
-        "| figure | value | target |",
-        "|---|---|---|",
-        f"| env steps/s (20 Hz control, all sensors, filters, heightmap, randomisation, resets) | {res['env_steps_per_s']:.0f} | >= 600 ({'met' if ok['env_steps_per_s'] else 'not met'}) |",
-        f"| raw pybullet physics steps/s (same robot, from the states the env visits, no Python work) | {res['raw_physics_steps_per_s']:.0f} | |",
-        f"| ratio (env steps/s x {res['physics_steps_per_env_step']} physics steps per env step / raw) | {res['ratio']:.2f} | >= 0.70 ({'met' if ok['ratio'] else 'not met'}) |",
-        f"| real-time factor | {res['real_time_factor']:.1f} | |",
-        f"| raw physics steps/s with the robot parked at the start (the earlier, flattering reference) | {res['raw_physics_steps_per_s_at_start']:.0f} | |",
-        f"| ratio against that reference | {res['ratio_at_start']:.2f} | |",
-        "",
-        f"Median of {res['repeats']} measurements of {res['seconds_per_measurement']} s of env stepping, each on its own seed's "
-        f"courses (terrain `{res['terrain']}`, {res['episodes_reset_during_run']} episode resets included). Raw rate: "
-        f"{res['raw_sampling']}, so both rates cover the same states.",
-        "",
-        "Where an env step's time goes (perf_counter around each part, 600 steps, same run):",
-        "",
-        "| part | share |",
-        "|---|---|",
-        *[f"| {k} | {100 * v:.0f}% |" for k, v in sh.items()],
-        "",
-        f"The engine gets {100 * engine:.0f}% of an env step. A ratio of 0.70 would leave all the Python work "
-        "(belt traction before every physics step, 200 heightmap rays at 10 Hz, three filters, the observation, "
-        "the env's own bookkeeping) under 43% of the engine's time; it is now "
-        f"{100 * (1 - engine) / max(engine, 1e-9):.0f}%.",
-        "",
-    ])

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -164,37 +165,83 @@ def _export(args) -> int:
 
 
 def _add_bench(sub) -> None:
-    p = sub.add_parser("bench", help="benchmarks (scripts that print figures; see BENCHMARKS.md)", description="Throughput and timing benchmarks.")
+    p = sub.add_parser("bench", help="benchmarks: each records its results in benchmarks/; `report` renders BENCHMARKS.md from them",
+                       description="Each benchmark writes benchmarks/AREA.json (the command, the machine, the date, the load and the figures); "
+                                   "`flipper bench report` renders BENCHMARKS.md from those files.")
     bsub = p.add_subparsers(dest="bench", required=True)
     s = bsub.add_parser("sim", help="simulator throughput against raw pybullet stepping", description="Env steps/s vs raw pybullet physics steps/s on the same robot and course, one core.")
-    s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--seconds", type=float, default=10.0, help="seconds per measurement (default: 10)")
     s.add_argument("--terrain", default="mixed", help="terrain family (default: mixed)")
     s.add_argument("--repeats", type=int, default=3, help="alternating repeats, the median is reported (default: 3)")
-    s.add_argument("--markdown", default=None, metavar="FILE", help="also write the figures into this file's simulator section (e.g. BENCHMARKS.md)")
+    s.add_argument("--out", default=None, help="result file (default: benchmarks/sim_throughput.json)")
     s.set_defaults(func=_bench_sim)
-    h = bsub.add_parser("hardware", help="control-loop timing against the virtual robot (60 s at 100 Hz)", description="Period jitter, TPDO-to-RPDO latency and bus load of the deploy loop against the virtual robot in real time.")
-    from ..hardware.benchmark import add_arguments, run
+    from ..hardware import benchmark as hardware_benchmark
+    from ..integration import agreement, fault_matrix, gc_benchmark
+    from ..policies.learning import learner_benchmark
 
-    add_arguments(h)
-    h.set_defaults(func=run)
+    h = bsub.add_parser("hardware", help="control-loop timing against the virtual robot (60 s at 100 Hz)", description="Period jitter, TPDO-to-RPDO latency and bus load of the deploy loop against the virtual robot in real time.")
+    hardware_benchmark.add_arguments(h)
+    h.add_argument("--out", default=None, help="result file (default: benchmarks/hal_timing.json)")
+    h.set_defaults(func=_bench_hardware)
+    le = bsub.add_parser("learner", help="ms per TD3 gradient step by torch thread count", description=learner_benchmark.__doc__.splitlines()[0])
+    learner_benchmark.add_arguments(le)
+    le.add_argument("--out", default=None, help="result file (default: benchmarks/learner.json)")
+    le.set_defaults(func=_bench_learner)
+    po = bsub.add_parser("policies", help="evaluate the baselines the shipped policies are compared with", description="Evaluates `baseline` and every baseline a shipped policy stands on, on the comparison suites, into benchmarks/eval/; files already there are kept (evaluation is deterministic by seed) unless --force.")
+    po.add_argument("--suites", nargs="+", default=None, help="suites (default: nominal_mixed_200 hard_mixed_200)")
+    po.add_argument("--workers", type=int, default=1, help="processes to run episodes in (default: 1)")
+    po.add_argument("--force", action="store_true", help="evaluate again even where a result file is there")
+    po.set_defaults(func=_bench_policies)
+    for name, module, text in (("agreement", agreement, "simulator-only against over-CAN success on the same seeds"),
+                               ("faults", fault_matrix, "the fault-injection matrix over virtual CAN, in real time"),
+                               ("gc", gc_benchmark, "a full garbage collection in the drive loop, with and without timing.freeze_gc")):
+        q = bsub.add_parser(name, help=text, description=module.__doc__.split("\n\n")[0])
+        module.add_arguments(q)
+        q.set_defaults(func=lambda args, _run=module.run: _run(args, args.command_line))
+    r = bsub.add_parser("report", help="render BENCHMARKS.md from the results in benchmarks/", description="Renders BENCHMARKS.md from benchmarks/*.json and the shipped policies' training.json and eval_SUITE.json.")
+    r.add_argument("--check", action="store_true", help="only compare: exit 1 where BENCHMARKS.md differs from what the results render")
+    r.add_argument("--out", default="BENCHMARKS.md", help="the file to write or check (default: BENCHMARKS.md)")
+    r.add_argument("--results", default="benchmarks", help="the results folder (default: benchmarks)")
+    r.set_defaults(func=_bench_report)
 
 
 def _bench_sim(args) -> int:
+    from ..integration.benchmark_report import measure
     from ..sim.benchmark import run
 
-    res = run(seconds=args.seconds, terrain=args.terrain, repeats=args.repeats)
-    if args.markdown:
-        from ..sim.benchmark import SECTION, markdown
-        from ..integration.benchmarks_md import update_section
-
-        update_section(Path(args.markdown), SECTION, markdown(res, "flipper " + " ".join(sys.argv[1:])))
-    if args.json:
-        print(json.dumps(res))
-    else:
-        for k, v in res.items():
-            print(f"{k:32s} {v}")
+    res = measure("sim_throughput", args.command_line, lambda: run(seconds=args.seconds, terrain=args.terrain, repeats=args.repeats), args.out)
+    for k, v in res.items():
+        print(f"{k:32s} {v}")
     return 0
+
+
+def _bench_hardware(args) -> int:
+    from ..hardware.benchmark import measure as hal_timing
+    from ..integration.benchmark_report import measure
+
+    runs = measure("hal_timing", args.command_line, lambda: hal_timing(args), args.out)
+    return 0 if all(r["safety_ok"] for r in runs) else 1
+
+
+def _bench_learner(args) -> int:
+    from ..integration.benchmark_report import measure
+    from ..policies.learning.learner_benchmark import measure as learner
+
+    measure("learner", args.command_line, lambda: learner(args), args.out)
+    return 0
+
+
+def _bench_policies(args) -> int:
+    from ..integration.benchmark_report import SUITES, evaluate_baselines
+
+    evaluate_baselines(tuple(args.suites or SUITES), args.workers, force=args.force, command=args.command_line)
+    return 0
+
+
+def _bench_report(args) -> int:
+    from ..integration.benchmark_report import report
+
+    return report(Path(args.out), Path(args.results), check=args.check)
 
 
 def _add_drive(sub) -> None:
@@ -236,6 +283,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # The command as typed: benchmarks record it beside their figures.
+    args.command_line = "flipper " + shlex.join(sys.argv[1:] if argv is None else argv)
     try:
         return int(args.func(args) or 0)
     except (ValueError, FileNotFoundError) as exc:

@@ -1,11 +1,12 @@
-"""Ablations (issue 3, section 6), a script: same budget per run, 3 seeds each.
+"""Ablations, a script: same budget per run, 3 seeds each.
 
 1. reward: sparse vs dense vs shaped (domain randomisation on), evaluated on `nominal_mixed`;
 2. randomisation: on vs off (dense reward), evaluated on `shifted`.
 
 The dense + randomisation-on runs serve both ablations.  Runs go two at a time
-(one core each).  Results: runs/ablations/CONFIG/results.json, a markdown table and two
-plots (written where --report points).  Each arm is reported per seed and pooled over
+(one core each).  Results: results.json, a markdown table and plots, written where
+--report points (docs/ablations, the documented experiment); the runs stay in
+runs/ablations/CONFIG.  Each arm is reported per seed and pooled over
 its seeds (Wilson interval, won / lost against the baseline controller on the same
 episodes), and each pair of arms episode by episode: 3 seeds x 40 episodes can rank
 arms that differ by more than the seed spread, not those within it.
@@ -63,13 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--episodes", type=int, default=40, help="evaluation episodes per run (default: 40)")
     ap.add_argument("--root", default=None, help="folder of the runs (default: runs/ablations/CONFIG); finished runs there are reused")
-    ap.add_argument("--report", default="docs/ablations", help="folder for the table and plots")
-    ap.add_argument("--markdown", default="BENCHMARKS.md", help="file whose ablation section is rewritten (default: BENCHMARKS.md)")
-    ap.add_argument("--notes", default=None, help="a markdown file appended to the section (a reading of the results)")
+    ap.add_argument("--report", default="docs/ablations", help="folder for results.json, the table and the plots (default: docs/ablations)")
     args = ap.parse_args(argv)
-    from ...integration.benchmarks_md import arguments, machine_line, update_section
-
-    machine = machine_line()
     # Finished runs are reused by name, so each config keeps its own folder.
     root = Path(args.root or f"runs/ablations/{args.config}")
     root.mkdir(parents=True, exist_ok=True)
@@ -98,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     (root / "results.json").write_text(json.dumps(results, indent=1))
     report = Path(args.report)
     report.mkdir(parents=True, exist_ok=True)
+    (report / "results.json").write_text(json.dumps(results, indent=1))
     (report / "ablations.md").write_text(table(results))
     plot(results, report)
     # The training runs' own held-out evaluations, and the baseline's on the same seeds.
@@ -107,16 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     meta = json.loads((runs[f"{args.algo}_dense_dr_s{args.seeds[0]}"] / "run.json").read_text())
     plot_curves(curves, report / "ablation_reward_curves.png", baseline_on_held_out(meta), f"{args.algo.upper()} `{args.config}`: reward presets")
     print(table(results))
-    text = "\n".join([SECTION, "", f"Command: `python -m flipperctl.policies.learning.ablations {arguments(argv)}`", "",
-                      f"Machine: {machine}; {(time.time() - t0) / 60:.0f} min, two runs at a time (one core each).", "",
-                      table(results), f"Plots: {report / 'ablation_reward.png'}, {report / 'ablation_randomization.png'}, {report / 'ablation_reward_curves.png'} (held-out success during training).", ""])
-    if args.notes and Path(args.notes).exists():
-        text += "\n" + Path(args.notes).read_text()
-    update_section(Path(args.markdown), SECTION, text)
+    print(f"{(time.time() - t0) / 60:.0f} min; results, table and plots in {report}")
     return 0
-
-
-SECTION = "## Ablations (issue 3)"
 
 
 def _train_minutes(run: Path) -> float | None:

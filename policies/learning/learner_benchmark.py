@@ -1,13 +1,13 @@
-"""How long one TD3 gradient step takes on this machine, per torch thread count (a script).
+"""How long one TD3 gradient step takes on this machine, per torch thread count.
 
-The learner's gradient steps, not the simulator, set the pace of TD3 training here: the
-environments wait on them (BENCHMARKS.md, "A penalty before the tanh"). This times
-``TD3.train`` alone on random transitions with the shipped TD3's sizes, read from
-policies/shipped/td3_mixed (224 observations, 5 actions, 256x256 networks, batch 256 today),
-so the figure is the learner's. ``--width`` times other widths (two hidden layers of that width).
+On a small machine the learner's gradient steps, not the simulator, set the pace of TD3
+training: the environments wait on them. This times ``TD3.train`` alone on random
+transitions with the shipped TD3's sizes, read from policies/shipped/td3_mixed (observation
+and action sizes, hidden width, batch), so the figure is the learner's. ``--width`` times
+other widths (two hidden layers of that width).
 
-    python -m flipperctl.policies.learning.learner_benchmark --threads 1 2 --steps 200
-    python -m flipperctl.policies.learning.learner_benchmark --threads 1 --width 256 128
+    flipper bench learner --threads 1 2 --steps 200   # records benchmarks/learner.json
+    python -m flipperctl.policies.learning.learner_benchmark --threads 1 --width 256 128   # prints only
 """
 
 from __future__ import annotations
@@ -17,18 +17,18 @@ import statistics
 import sys
 import time
 
-import gymnasium as gym
 import numpy as np
 
 
 def shipped_sizes() -> dict:
-    """The shipped TD3's observation and action sizes, hidden width and batch (its export and config)."""
+    """The shipped TD3's observation and action sizes, hidden width and batch (its export and the
+    training config its training.json records)."""
     import json
 
     from ..runtime.exported import load_policy, policy_path
 
     policy = load_policy(policy_path("shipped-td3"))
-    hyper = json.loads((policy_path("shipped-td3") / "training.json").read_text())["config"]["hyperparams"]  # the config it trained with
+    hyper = json.loads((policy_path("shipped-td3") / "training.json").read_text())["config"]["hyperparams"]
     return {"obs_dim": policy.obs_size, "act_dim": len(policy.action_low),
             "width": int(hyper["policy_kwargs"]["net_arch"][0]), "batch": int(hyper["batch_size"])}
 
@@ -36,6 +36,7 @@ def shipped_sizes() -> dict:
 def time_gradient_steps(threads: int, steps: int, *, obs_dim: int, act_dim: int, width: int, batch: int,
                         repeats: int = 3) -> list[float]:
     """Milliseconds per gradient step, one figure per repeat (main passes the shipped TD3's sizes)."""
+    import gymnasium as gym
     import torch
     from stable_baselines3 import TD3
     from stable_baselines3.common.logger import configure
@@ -69,22 +70,39 @@ def time_gradient_steps(threads: int, steps: int, *, obs_dim: int, act_dim: int,
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--steps", type=int, default=200)
+REPEATS = 3
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch thread counts to time (default: 1 2)")
+    ap.add_argument("--steps", type=int, default=200, help="gradient steps per timing (default: 200)")
+    ap.add_argument("--width", type=int, nargs="+", default=None, help="hidden-layer widths to time (default: the shipped TD3's)")
+
+
+def measure(args: argparse.Namespace) -> dict:
+    """The shipped TD3's sizes and, per width and thread count, ms per gradient step (median of REPEATS)."""
+    if min(args.threads) < 1 or args.steps < 1 or (args.width and min(args.width) < 1):
+        raise ValueError("--threads, --steps and --width must be >= 1")
     sizes = shipped_sizes()
-    ap.add_argument("--width", type=int, nargs="+", default=[sizes["width"]], help="hidden-layer widths to time (default: the shipped TD3's, %(default)s)")
-    args = ap.parse_args(argv)
-    if min(args.threads) < 1 or args.steps < 1 or min(args.width) < 1:
-        print("error: --threads, --steps and --width must be >= 1", file=sys.stderr)
-        return 2
+    rows = []
     print("| networks | torch threads | ms per gradient step (median of 3) |")
     print("|---|---|---|")
-    for w in args.width:
+    for w in args.width or [sizes["width"]]:
         for n in args.threads:
-            ms = time_gradient_steps(n, args.steps, obs_dim=sizes["obs_dim"], act_dim=sizes["act_dim"], width=w, batch=sizes["batch"])
-            print(f"| {w}x{w} | {n} | {statistics.median(ms):.1f} ({', '.join(f'{m:.1f}' for m in ms)}) |")
+            ms = time_gradient_steps(n, args.steps, obs_dim=sizes["obs_dim"], act_dim=sizes["act_dim"], width=w, batch=sizes["batch"], repeats=REPEATS)
+            rows.append({"width": w, "threads": n, "ms": [round(m, 2) for m in ms], "ms_median": round(statistics.median(ms), 2)})
+            print(f"| {w}x{w} | {n} | {statistics.median(ms):.1f} ({', '.join(f'{m:.1f}' for m in ms)}) |", flush=True)
+    return {**sizes, "steps": args.steps, "repeats": REPEATS, "rows": rows}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m flipperctl.policies.learning.learner_benchmark", description=__doc__.splitlines()[0])
+    add_arguments(ap)
+    try:
+        measure(ap.parse_args(argv))
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

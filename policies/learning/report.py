@@ -1,40 +1,44 @@
-"""Evaluate policies against the baseline on the shipped suites and write the
-"Learned policies" section of BENCHMARKS.md (a script).
+"""Evaluate policies against the baseline on suites and print a comparison: success with
+its 95% interval, and episodes won / lost against the baseline on the same seeds.
 
-    python -m flipperctl.policies.learning.report --policy td3=shipped-td3 --policy a2c=shipped-a2c \\
-        --suites nominal hard shifted --workers 2 --out out/eval --markdown BENCHMARKS.md
+    python -m flipperctl.policies.learning.report --policy td3=shipped-td3 --policy mine=out/my_policy \\
+        --suites nominal_mixed_200 hard_mixed_200 --workers 1 --out out/eval
+
+Per-episode records, tables and plots go to --out; a result already there is reused.
+The shipped policies' figures in BENCHMARKS.md come from their committed eval_SUITE.json
+files and the baseline's in benchmarks/eval (`flipper bench report`).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import platform
+import shlex
 import sys
 import time
 from pathlib import Path
 
 from .evaluation import evaluate, load_suite, markdown_table, paired_outcomes, success_interval
 from .plots import plot_episode_trace, plot_success
-from ...integration.benchmarks_md import arguments, machine_line, update_section
 
-SECTION = "## Learned policies (issue 3)"
+TITLE = "## Policies against the baseline"
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policy", action="append", default=[], metavar="NAME=SPEC", help="a policy to evaluate (repeatable); the baseline is always included")
     ap.add_argument("--suites", nargs="+", default=["nominal", "hard", "shifted"])
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--out", default="out/eval")
-    ap.add_argument("--markdown", default=None)
-    ap.add_argument("--notes", default=None, help="a markdown file appended to the section (training details)")
-    ap.add_argument("--section", default=SECTION, help=f"the BENCHMARKS.md heading to write (default {SECTION!r})")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--out", default="out/eval", help="folder for the per-episode records, tables and plots (default: out/eval)")
+    ap.add_argument("--markdown", default=None, metavar="FILE", help="also write the comparison to this file")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     policies = [("baseline", "baseline")] + [tuple(p.split("=", 1)) for p in args.policy]
     results: dict[str, dict[str, dict]] = {}
-    machine = machine_line()
+    machine = f"{os.cpu_count()} cores, Python {platform.python_version()} ({platform.platform()})"
     t0 = time.time()
     for name, spec in policies:
         for suite_name in args.suites:
@@ -54,16 +58,14 @@ def main(argv: list[str] | None = None) -> int:
             s = res["summary"]
             mixed = s["by_entry"].get("mixed", s)
             print(f"{name:10s} {suite_name:8s} mixed {100 * mixed['success_rate']:5.1f}%  all {100 * s['success_rate']:5.1f}%  ({s['episodes']} episodes)", flush=True)
-    text = section(results, args.suites, machine, time.time() - t0, arguments(argv), args.section)
-    if args.notes and Path(args.notes).exists():
-        text += "\n" + Path(args.notes).read_text()
+    text = section(results, args.suites, machine, time.time() - t0, shlex.join(sys.argv[1:] if argv is None else argv))
     if args.markdown:
-        update_section(Path(args.markdown), args.section, text)
+        Path(args.markdown).write_text(text)
     print(text)
     return 0
 
 
-def section(results: dict, suites: list[str], machine: str, seconds: float, argv: str, title: str = SECTION) -> str:
+def section(results: dict, suites: list[str], machine: str, seconds: float, argv: str, title: str = TITLE) -> str:
     lines = [title, "", f"Command: `python -m flipperctl.policies.learning.report {argv}`", "", f"Machine: {machine}; {seconds / 60:.0f} min for all evaluations.", ""]
     head = "| policy | " + " | ".join(f"{s}: mixed | {s}: all entries" for s in suites) + " |"
     lines += [head, "|---|" + "---|---|" * len(suites)]

@@ -112,24 +112,28 @@ def test_operator_retries_a_refused_re_arm(monkeypatch):
     sc = next(s for s in scenarios() if s.expect == "recover")
     r = run_scenario(sc, "baseline")
     assert r["arm_refusals"] == ["cannot arm: test: refused once"]
-    # Re-armed once after the refusal (the old loop never re-armed). Whether the run then
+    # The operator re-arms once after the refusal. Whether the run then
     # reaches the goal depends on late EMCYs from the fault window, which can stop it a
     # second time after this artificial, instant refusal: the matrix checks the goal.
     assert r["checks"]["re-armed after the fault cleared"], r["checks"]
     assert r["checks"]["safe stop"] and r["checks"]["flippers within soft limits"], r["checks"]
 
 
-def test_agreement_section_names_the_shipped_policy_it_measured():
-    from flipperctl.integration.agreement import section
+def test_agreement_table_names_the_shipped_policy_it_measured():
+    from flipperctl.integration.benchmark_report import render_agreement
 
     def result(suite, policy):
         return {"suite": suite, "policy": policy, "seeds": 2, "sim_success_rate": 0.5, "can_success_rate": 0.5,
                 "difference_points": 0.0, "disagreements": [], "sim_resampled_success_rate": 0.5, "noise_flips": 0,
                 "episodes": []}
 
-    text = section([result("nominal", "shipped"), result("shifted", "shipped")], "test machine", "--policy shipped")
+    def rec(results):
+        return {"command": "flipper bench agreement", "date": "today", "load_average": {"start": 1.0, "end": 1.0},
+                "machine": {"cpus": 2, "python": "3", "platform": "test", "processor": "x86_64"}, "results": results}
+
+    text = "\n".join(render_agreement(rec([result("nominal", "shipped"), result("shifted", "shipped")])))
     assert text.count("Policy `shipped`: policies/shipped/td3_mixed") == 1
-    assert "Policy `" not in section([result("nominal", "out/my_policy")], "test machine", "--policy out/my_policy")
+    assert "Policy `" not in "\n".join(render_agreement(rec([result("nominal", "out/my_policy")])))
 
 
 def _first_run_that_passes(run, failures, attempts: int = 3) -> dict:

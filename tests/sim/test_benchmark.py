@@ -1,4 +1,4 @@
-"""The simulator benchmark's bookkeeping (issue 2, section 4); its figures are in BENCHMARKS.md."""
+"""The simulator benchmark's bookkeeping; `flipper bench sim` records its figures in benchmarks/sim_throughput.json."""
 
 import numpy as np
 import pybullet as p
@@ -21,7 +21,6 @@ def test_benchmark_reports_consistent_rates_and_shares_and_unwraps_what_it_timed
     assert all(0.0 < v < 1.0 for k, v in shares.items() if k != "everything else")
     # The timing wrappers are gone afterwards.
     assert p.stepSimulation is step and TrackTraction.apply is apply
-    assert "## Simulator throughput" in benchmark.markdown(res, "flipper bench sim")
 
 
 def test_raw_sample_leaves_the_episode_where_it_was():

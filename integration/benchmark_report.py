@@ -1,0 +1,351 @@
+"""Benchmark results as committed JSON, and BENCHMARKS.md rendered from them.
+
+Every benchmark writes one file under ``benchmarks/`` (``benchmarks/AREA.json``): the
+command that measured it, the machine, the date, the load average at the start and the
+end (timing figures are only as good as a quiet machine), and the figures themselves.
+``flipper bench report`` renders BENCHMARKS.md from those files and from what ships with
+the policies (policies/shipped/*/training.json and eval_SUITE.json), so the figures in
+the file cannot drift from the data: ``flipper bench report --check`` fails where they
+differ, and a test runs it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Callable
+
+ROOT = Path("benchmarks")
+BENCHMARKS_MD = Path("BENCHMARKS.md")
+SUITES = ("nominal_mixed_200", "hard_mixed_200")  # the suites the shipped policies are compared on
+AREAS = ("sim_throughput", "learner", "policies", "agreement", "hal_timing", "fault_matrix", "gc_pause")
+
+
+class MissingResult(FileNotFoundError):
+    """A result file the report needs is not there; the message names it and the command that writes it."""
+
+
+# --- recording -----------------------------------------------------------------------------
+
+def machine() -> dict[str, Any]:
+    """The machine a figure was measured on."""
+    return {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine()}
+
+
+def load_average() -> float | None:
+    try:
+        return round(os.getloadavg()[0], 2)
+    except OSError:
+        return None
+
+
+def envelope(area: str, command: str, results: Any, load_start: float | None, wall_seconds: float) -> dict[str, Any]:
+    return {"area": area, "command": command, "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            "machine": machine(), "load_average": {"start": load_start, "end": load_average()},
+            "wall_seconds": round(wall_seconds, 1), "results": results}
+
+
+def measure(area: str, command: str, fn: Callable[[], Any], out: str | Path | None = None) -> Any:
+    """Run ``fn`` (the benchmark), write its results with their envelope to ``out``
+    (default benchmarks/AREA.json) and return the results."""
+    load, t0 = load_average(), time.time()
+    results = fn()
+    write(Path(out) if out is not None else ROOT / f"{area}.json", envelope(area, command, results, load, time.time() - t0))
+    return results
+
+
+def write(path: Path, data: dict) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=1, default=str) + "\n")
+    print(f"wrote {path}")
+    return path
+
+
+def read(path: Path, command: str) -> dict:
+    if not path.exists():
+        raise MissingResult(f"{path} is missing; `{command}` writes it")
+    return json.loads(path.read_text())
+
+
+# --- the policies area: evaluations of the baselines the shipped policies are compared with ---
+
+def shipped_policies(shipped_dir: Path) -> dict[str, Path]:
+    """Each shipped policy's name (as `flipper eval --policy` takes it) and folder."""
+    from ..policies.runtime.exported import SHIPPED
+
+    names = {}
+    for name, folder in SHIPPED.items():
+        if name != "shipped" and (shipped_dir / folder).is_dir():
+            names[name] = shipped_dir / folder
+    return names
+
+
+def baseline_under(policy_json: dict) -> str:
+    """The baseline a shipped policy is compared with: the one its residual stands on."""
+    return "baseline-belly-push" if policy_json.get("baseline_belly_push") else "baseline"
+
+
+def eval_command(policy: str, suite: str, path: Path) -> str:
+    return f"flipper eval --policy {policy} --suite {suite} --workers 1 --json {path.as_posix()}"
+
+
+def evaluate_baselines(suites: tuple[str, ...] = SUITES, workers: int = 1, root: Path = ROOT, shipped_dir: Path | None = None,
+                       force: bool = False, command: str = "flipper bench policies") -> dict:
+    """Evaluate the plain baseline and every baseline a shipped policy stands on, on ``suites``
+    (the output of `flipper eval --json`, one file each under ROOT/eval), and record them in
+    ROOT/policies.json. Evaluation is deterministic by seed, so a file already there is kept
+    unless ``force``: rerunning it gives the same episodes."""
+    from ..policies.learning.evaluation import evaluate, load_suite
+    from ..policies.runtime.exported import SHIPPED_DIR
+
+    shipped_dir = shipped_dir or SHIPPED_DIR
+    baselines = ["baseline"] + sorted({baseline_under(json.loads((d / "policy.json").read_text())) for d in shipped_policies(shipped_dir).values()} - {"baseline"})
+    load, t0 = load_average(), time.time()
+    runs = []
+    for policy in baselines:
+        for suite in suites:
+            path = root / "eval" / f"{policy}_{suite}.json"
+            if force or not path.exists():
+                res = evaluate(policy, load_suite(suite), workers=workers)
+                write(path, dict(res, episodes=[{k: v for k, v in r.items() if k != "trace"} for r in res["episodes"]]))
+            written = datetime.fromtimestamp(path.stat().st_mtime, timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+            runs.append({"policy": policy, "suite": suite, "file": path.relative_to(root).as_posix(), "command": eval_command(policy, suite, path),
+                         "written": written})
+    write(root / "policies.json", envelope("policies", command, {"suites": list(suites), "baselines": runs}, load, time.time() - t0))
+    return {"baselines": runs}
+
+
+# --- rendering -------------------------------------------------------------------------------
+
+def _machine_line(rec: dict) -> str:
+    m, la = rec["machine"], rec.get("load_average", {})
+    load = " / ".join("n/a" if la.get(k) is None else f"{la[k]:.2f}" for k in ("start", "end"))
+    return f"Machine: {m['cpus']} cores, {m['processor']}, Python {m['python']} ({m['platform']}); {rec['date']}; load average {load} at start / end."
+
+
+def _head(title: str, rec: dict, what: str) -> list[str]:
+    return [f"## {title}", "", what, "", f"Command: `{rec['command']}`", "", _machine_line(rec), ""]
+
+
+def render_sim(rec: dict) -> list[str]:
+    r = rec["results"]
+    lines = _head("Simulator throughput", rec, "FlipperEnv.step with everything (belt traction, sensors, filters, heightmap, observation) "
+                  "against pybullet's stepSimulation alone from the states the env visits, one process.")
+    lines += ["| figure | value |", "|---|---|",
+              f"| env steps/s ({r['control_hz']:.0f} Hz control) | {r['env_steps_per_s']:.0f} |",
+              f"| raw pybullet physics steps/s | {r['raw_physics_steps_per_s']:.0f} |",
+              f"| ratio (env steps/s x {r['physics_steps_per_env_step']} physics steps per env step / raw) | {r['ratio']:.2f} |",
+              f"| real-time factor | {r['real_time_factor']:.1f} |", "",
+              "Share of an env step: " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in r["time_shares"].items()) + ".", ""]
+    return lines
+
+
+def render_training(shipped: dict[str, Path], learner: dict) -> list[str]:
+    lines = ["## Training throughput", "",
+             "From each shipped policy's training.json (wall time includes the held-out evaluations during training; "
+             "the ensemble's members are five such runs). policies/shipped/NAME/README.md has the command that reproduces each.", "",
+             "| policy | run | algo | envs | steps | wall time | steps/s | machine |", "|---|---|---|---|---|---|---|---|"]
+    for name, folder in shipped.items():
+        files = [folder / "training.json"] if (folder / "training.json").exists() else sorted(folder.glob("members/*/training.json"))
+        for f in files:
+            t = json.loads(f.read_text())
+            label = f.parent.name if f.parent != folder else folder.name
+            envs = t.get("config", {}).get("n_envs", "-")
+            lines.append(f"| {name} | {label} | {t['algo']} | {envs} | {t['timesteps']} | {t['wall_seconds'] / 60:.0f} min | "
+                         f"{t['timesteps'] / t['wall_seconds']:.0f} | {t['machine']} |")
+    r = learner["results"]
+    lines += ["", f"One TD3 gradient step (`TD3.train` alone on random transitions, observation {r['obs_dim']}, action {r['act_dim']}, "
+              f"batch {r['batch']}), milliseconds, median of {r['repeats']}:", "",
+              f"Command: `{learner['command']}`", "", _machine_line(learner), "",
+              "| networks | torch threads | ms per gradient step |", "|---|---|---|"]
+    lines += [f"| {row['width']}x{row['width']} | {row['threads']} | {row['ms_median']:.1f} |" for row in r["rows"]]
+    return lines + [""]
+
+
+def render_policies(rec: dict, shipped: dict[str, Path], root: Path = ROOT) -> list[str]:
+    from ..policies.learning.evaluation import paired_outcomes, success_interval
+
+    res = rec["results"]
+    base = {(b["policy"], b["suite"]): b for b in res["baselines"]}
+    suites = res["suites"]
+
+    def loaded(b: dict) -> dict:
+        return read(root / b["file"], b["command"])
+
+    def cell(summary: dict) -> str:
+        n, rate = summary["episodes"], summary["success_rate"]
+        lo, hi = success_interval(round(rate * n), n)
+        return f"{100 * rate:.1f}% ({100 * lo:.0f}-{100 * hi:.0f})"
+
+    lines = ["## Shipped policies against the baseline", "",
+             "Success on each suite's mixed courses (200 seeds each), with the 95% Wilson interval, and paired by seed with the "
+             "baseline the policy's residual stands on (the same course and randomisation): episodes won / lost against it "
+             "and the exact McNemar p-value. Evaluation is deterministic by seed: machine and load do not change these figures.", "",
+             "| policy | baseline beside it | " + " | ".join(f"{s}: policy | baseline | won / lost (p)" for s in suites) + " |",
+             "|---|---|" + "---|---|---|" * len(suites)]
+    evals = {}
+    for name, folder in shipped.items():
+        under = baseline_under(json.loads((folder / "policy.json").read_text()))
+        cells = []
+        for s in suites:
+            mine = read(folder / f"eval_{s}.json", eval_command(name, s, folder / f"eval_{s}.json"))
+            ref = loaded(base[(under, s)])
+            po = paired_outcomes(mine["episodes"], ref["episodes"])
+            cells += [cell(mine["summary"]), cell(ref["summary"]), f"{po['won']} / {po['lost']} ({po['p_value']:.2g})"]
+            evals[(name, s)] = mine
+        lines.append(f"| {name} | {under} | " + " | ".join(cells) + " |")
+    plain = {s: loaded(base[("baseline", s)])["summary"] for s in suites}
+    lines += ["| baseline | - | " + " | ".join(f"{cell(plain[s])} | - | -" for s in suites) + " |", "",
+              "Shipped policies: policies/shipped/NAME/eval_SUITE.json (`flipper eval --policy NAME --suite SUITE --json ...`). "
+              f"Baselines: `{rec['command']}` writes benchmarks/eval/POLICY_SUITE.json, the output of:", ""]
+    lines += [f"- `{b['command']}` ({b['written']})" for b in res["baselines"]]
+    return lines + ["", _machine_line(rec), ""]
+
+
+def render_agreement(rec: dict) -> list[str]:
+    from ..policies.runtime.exported import SHIPPED
+    from .agreement import paired_gap
+
+    res = rec["results"]
+    lines = _head("Simulator only against over CAN", rec,
+                  "Each seed driven twice: by the evaluation's episode runner in the simulator, and through the hardware layer over "
+                  "the virtual CAN bus on the simulator-backed robot (lockstep), with its own sensor-noise stream. As a control, "
+                  "the simulator drives each seed again with another noise stream: the seeds that flip on noise alone. "
+                  "`shifted` is the stand-in for the real robot.")
+    lines += ["| plant | policy | seeds | simulator only | over CAN | difference | seeds that disagree | simulator, other noise | flip on noise alone | safety stops over CAN |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in res:
+        stops = sum(bool(e["can_safety_stopped"]) for e in r["episodes"])
+        lines.append(f"| {r['suite']} | {r['policy']} | {r['seeds']} | {100 * r['sim_success_rate']:.0f}% | {100 * r['can_success_rate']:.0f}% | "
+                     f"{r['difference_points']:+.0f} points | {len(r['disagreements'])} | {100 * r['sim_resampled_success_rate']:.0f}% | "
+                     f"{r['noise_flips']} | {stops} |")
+    lines.append("")
+    for name in dict.fromkeys(r["policy"] for r in res):
+        if name in SHIPPED:
+            lines.append(f"Policy `{name}`: policies/shipped/{SHIPPED[name]}.")
+    nominal = next((r for r in res if r["suite"].startswith("nominal")), None)
+    shifted = next((r for r in res if r["suite"] == "shifted"), None)
+    gap = paired_gap(nominal, shifted) if nominal and shifted else None
+    if gap:
+        lines.append(f"Sim-to-real gap, paired by seed (a seed draws the same course on both plants): over CAN {gap['can_lost']} seeds reach the goal "
+                     f"on the nominal plant and fail on the shifted one, {gap['can_gained']} the reverse; in the simulator alone "
+                     f"{gap['sim_lost']} and {gap['sim_gained']} (of {gap['seeds']}).")
+    disagree = [f"{r['suite']} {d['seed']} ({'simulator' if d['sim_success'] else 'over CAN'} only)" for r in res for d in r["disagreements"]]
+    if disagree:
+        lines.append("Seeds that disagree: " + ", ".join(disagree) + ".")
+    return lines + [""]
+
+
+def render_hal(rec: dict) -> list[str]:
+    runs = rec["results"]
+    lines = _head("Hardware loop timing", rec,
+                  "The deploy loop at 100 Hz against the virtual robot in real time (python-can `virtual` bus, the drives in the same "
+                  "process), SweepPolicy, tracks at 0.25 m/s. Jitter is |period - 10 ms|; latency runs from the last TPDO received to "
+                  "the last RPDO sent; bus load is that of a 1 Mbit/s bus (worst case: maximal bit stuffing). "
+                  "Targets: p99 jitter <= 0.5 ms, p99 latency <= 2 ms, worst-case load <= 25%.")
+    lines += ["| scheduling | cycles | jitter p50 / p99 / max (ms) | TPDO->RPDO p50 / p99 / max (ms) | overruns | bus load nominal / worst case | meets targets |",
+              "|---|---|---|---|---|---|---|"]
+    for r in runs:
+        lines.append(f"| {r['scheduling']} | {r['cycles']} | {r['jitter_p50_ms']:.3f} / {r['jitter_p99_ms']:.3f} / {r['jitter_max_ms']:.2f} | "
+                     f"{r['latency_p50_ms']:.3f} / {r['latency_p99_ms']:.3f} / {r['latency_max_ms']:.2f} | {r['overruns']} | "
+                     f"{100 * r['load_nominal']:.1f}% / {100 * r['load_worst_case']:.1f}% | {'yes' if r['meets_targets'] else 'no'} |")
+    return lines + [""]
+
+
+def render_faults(rec: dict) -> list[str]:
+    res = rec["results"]
+    lines = _head("Fault matrix", rec,
+                  f"Policy `{res['policy']}` on a flat course through the hardware layer, robot and controller in real time "
+                  f"({res['scheduling']}); each fault starts {res['onset_s']:.0f} s after the drives are enabled. Every scenario also checks "
+                  "that no flipper left its soft limits and that the CAN log holds every frame seen on the controller's channel.")
+    passed = sum(r["passed"] for r in res["scenarios"])
+    lines += [f"{passed} of {len(res['scenarios'])} scenarios behaved as expected.", "",
+              "| fault | expected reaction | observed | reaction time | as expected |", "|---|---|---|---|---|"]
+    expect = {"stop": "safe stop", "drive": "drives to the goal", "safe": "counted; drives on or stops safely",
+              "recover": "safe stop, re-arm, goal"}
+    for r in res["scenarios"]:
+        obs = f"stop: {r['message']}" if r["message"] else ("reached the goal" if r["success"] else "did not reach the goal")
+        extra = _fault_counters(r)
+        if extra:
+            obs += f" ({'; '.join(extra)})"
+        rt = f"{1000 * r['reaction_s']:.0f} ms" if r["reaction_s"] is not None else "-"
+        failed = [k for k, v in r["checks"].items() if not v]
+        lines.append(f"| {r['scenario']} | {expect[r['expect']]} | {obs.replace('|', '/')} | {rt} | {'yes' if not failed else 'no: ' + ', '.join(failed)} |")
+    return lines + [""]
+
+
+def _fault_counters(r: dict) -> list[str]:
+    """What the controller counted in a scenario: the evidence that it saw the fault."""
+    fr, out = r.get("frames", {}), []
+    if fr.get("malformed") or fr.get("unknown_id"):
+        out.append(f"{fr['malformed'] + fr['unknown_id']} malformed frames dropped")
+    if r.get("implausible_tpdos"):
+        out.append(f"{sum(r['implausible_tpdos'].values())} implausible TPDOs dropped")
+    if fr.get("error_frames"):
+        out.append(f"{fr['error_frames']} error frames counted")
+    if r.get("invalid_actions"):
+        out.append(f"{r['invalid_actions']} invalid actions held")
+    if r.get("policy_overruns"):
+        out.append(f"{r['policy_overruns']} policy steps skipped")
+    if r.get("faults_applied", {}).get("heartbeats_dropped_in_a_row", 0) >= 2:
+        out.append(f"{r['faults_applied']['heartbeats_dropped_in_a_row']} heartbeats of one node lost in a row")
+    return out
+
+
+def render_gc(rec: dict) -> list[str]:
+    res = rec["results"]
+    lines = _head("Garbage-collection pause in the drive loop", rec,
+                  f"A full collection forced after the 10th cycle of a 100-cycle run over CAN (lockstep), with {res['ballast']} objects "
+                  f"kept alive beside the controller ({res['heap_objects']} tracked at the start), with the heap frozen at configure "
+                  "(`timing.freeze_gc`) and without.")
+    lines += ["| timing.freeze_gc | pause: median | max | runs without a stop |", "|---|---|---|---|"]
+    for r in res["rows"]:
+        lines.append(f"| {'on (default)' if r['freeze_gc'] else 'off'} | {r['pause_ms_median']:.0f} ms | {r['pause_ms_max']:.0f} ms | {r['survived']} of {r['runs']} |")
+    return lines + [""]
+
+
+COMMANDS = {
+    "sim_throughput": "flipper bench sim", "learner": "flipper bench learner", "policies": "flipper bench policies",
+    "agreement": "flipper bench agreement", "hal_timing": "flipper bench hardware", "fault_matrix": "flipper bench faults",
+    "gc_pause": "flipper bench gc",
+}
+
+
+def render(root: Path = ROOT, shipped_dir: Path | None = None) -> str:
+    """BENCHMARKS.md from the result files under ``root`` and the shipped policies' files."""
+    from ..policies.runtime.exported import SHIPPED_DIR
+
+    shipped = shipped_policies(shipped_dir or SHIPPED_DIR)
+    rec = {area: read(root / f"{area}.json", COMMANDS[area]) for area in AREAS}
+    lines = ["# Benchmarks", "",
+             "Today's figures, rendered by `flipper bench report` from the results in benchmarks/ and the shipped policies' files; "
+             "`flipper bench report --check` fails where this file and the results differ. Each table names the command that "
+             "measures it; earlier figures are in git history. The reward and randomisation ablations are a documented "
+             "experiment of their own: docs/ablations/ablations.md.", ""]
+    lines += render_sim(rec["sim_throughput"])
+    lines += render_training(shipped, rec["learner"])
+    lines += render_policies(rec["policies"], shipped, root)
+    lines += render_agreement(rec["agreement"])
+    lines += render_hal(rec["hal_timing"])
+    lines += render_faults(rec["fault_matrix"])
+    lines += render_gc(rec["gc_pause"])
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def report(out: Path = BENCHMARKS_MD, root: Path = ROOT, check: bool = False, shipped_dir: Path | None = None) -> int:
+    """Write ``out`` from the results; with ``check``, only compare (1 where they differ)."""
+    text = render(root, shipped_dir)
+    if check:
+        if out.exists() and out.read_text() == text:
+            print(f"{out} matches the results in {root}")
+            return 0
+        print(f"{out} differs from what the results in {root} render; run `flipper bench report`")
+        return 1
+    out.write_text(text)
+    print(f"wrote {out} ({text.count(chr(10))} lines)")
+    return 0
