@@ -325,7 +325,7 @@ def render(root: Path = ROOT, shipped_dir: Path | None = None) -> str:
     lines = ["# Benchmarks", "",
              "Today's figures, rendered by `flipper bench report` from the results in benchmarks/ and the shipped policies' files; "
              "`flipper bench report --check` fails where this file and the results differ. Each table names the command that "
-             "measures it; earlier figures are in git history. The reward and randomisation ablations are a documented "
+             "measures it. The reward and randomisation ablations are a documented "
              "experiment of their own: docs/ablations/ablations.md.", ""]
     lines += render_sim(rec["sim_throughput"])
     lines += render_training(shipped, rec["learner"])
