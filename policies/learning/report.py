@@ -32,7 +32,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--suites", nargs="+", default=["nominal", "hard", "shifted"])
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--out", default="out/eval", help="folder for the per-episode records, tables and plots (default: out/eval)")
-    ap.add_argument("--markdown", default=None, metavar="FILE", help="also write the comparison to this file")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -59,8 +58,6 @@ def main(argv: list[str] | None = None) -> int:
             mixed = s["by_entry"].get("mixed", s)
             print(f"{name:10s} {suite_name:8s} mixed {100 * mixed['success_rate']:5.1f}%  all {100 * s['success_rate']:5.1f}%  ({s['episodes']} episodes)", flush=True)
     text = section(results, args.suites, machine, time.time() - t0, shlex.join(sys.argv[1:] if argv is None else argv))
-    if args.markdown:
-        Path(args.markdown).write_text(text)
     print(text)
     return 0
 
