@@ -262,6 +262,33 @@ def _drive(args) -> int:
     return 0
 
 
+def _add_validate_sim(sub) -> None:
+    p = sub.add_parser(
+        "validate-sim",
+        help="check the simulator against physical laws (slope limits, tipping, steps, stairs, drawbar, time step)",
+        description="Runs each law of sim/validation.py and prints its expected and simulated value; exit status 1 if a law fails.",
+    )
+    p.add_argument("--law", action="append", default=None, metavar="NAME", help="run only this law (repeatable; default: all)")
+    p.add_argument("--list", action="store_true", help="list the laws' names and exit")
+    p.add_argument("--json", default=None, metavar="FILE", help="also write the results to FILE")
+    p.add_argument("--details", action="store_true", help="print each law's derivation and measurements below the table")
+    p.set_defaults(func=_validate_sim)
+
+
+def _validate_sim(args) -> int:
+    from ..sim.validation import LAWS, format_table, run_laws
+
+    if args.list:
+        print("\n".join(LAWS))
+        return 0
+    results = run_laws(args.law)
+    print(format_table(results, details=args.details))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"command": args.command_line, "laws": [r.to_dict() for r in results]}, indent=2) + "\n")
+    return 0 if all(r.passed for r in results) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="flipper",
@@ -274,6 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval(sub)
     _add_export(sub)
     _add_bench(sub)
+    _add_validate_sim(sub)
     from .hardware_commands import register
 
     register(sub)
