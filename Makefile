@@ -21,11 +21,15 @@ $(STAMP): setup.cfg pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/flipper demo
 
+# Tests that measure real-time behaviour (marker `realtime`) run after the rest, one at a
+# time, so that no other test process competes with them for the two cores.
 test: $(STAMP)
-	$(PY) -m pytest -q -n auto
+	$(PY) -m pytest -q -n auto -m "not slow and not realtime"
+	$(PY) -m pytest -q -m "realtime and not slow"
 
 test-all: $(STAMP)
-	$(PY) -m pytest -q -n auto -m "slow or not slow"
+	$(PY) -m pytest -q -n auto -m "not realtime"
+	$(PY) -m pytest -q -m realtime
 
 bench: $(STAMP)
 	$(VENV)/bin/flipper bench sim

@@ -40,6 +40,7 @@ def _scenario(name, expect, faults=None, **kw):
     return run_scenario(Scenario(name, expect, faults, **kw), POLICY, max_seconds=ONSET + 2.0)
 
 
+@pytest.mark.realtime
 def test_silenced_drive_stops_every_drive_within_three_heartbeat_periods():
     r = _scenario("silence", "stop", FaultSpec(start=ONSET, silence_node=1), names=("front_left",))
     assert r["checks"]["safe stop"] and r["checks"]["message names the fault"], r
@@ -47,6 +48,7 @@ def test_silenced_drive_stops_every_drive_within_three_heartbeat_periods():
     assert r["checks"]["flippers within soft limits"] and r["checks"]["CAN log complete"], r["checks"]
 
 
+@pytest.mark.realtime
 def test_half_the_frames_lost_is_a_safe_stop():
     # Random loss on a real-time run: a run can also end in a way the machine's load decides.
     _first_run_that_passes(
@@ -54,11 +56,13 @@ def test_half_the_frames_lost_is_a_safe_stop():
         lambda r: [] if r["passed"] else [r["checks"], r["message"], r["reaction_s"]])
 
 
+@pytest.mark.realtime
 def test_frozen_imu_is_detected_and_stops_the_robot():
     r = _scenario("freeze", "stop", FaultSpec(start=ONSET, freeze_node=10), names=("frozen",))
     assert r["checks"]["safe stop"] and "frozen" in r["message"], r
 
 
+@pytest.mark.realtime
 def test_malformed_frames_are_counted_dropped_and_survived():
     rec = run_over_can(POLICY, "flat", 0.0, 0, max_seconds=4.0, faults=FaultSpec(wrong_length=0.02), realtime=True)
     assert rec["frames_final"]["malformed"] > 0
@@ -92,6 +96,7 @@ def test_log_check_notices_a_missing_frame(tmp_path):
     assert not ok and logged == 4 and seen == 5
 
 
+@pytest.mark.realtime
 def test_operator_retries_a_refused_re_arm(monkeypatch):
     # After the fault clears, the first re-arm is refused (as when a node's next
     # heartbeat is still due): reset_faults has left the supervisor DISARMED, not
@@ -170,6 +175,7 @@ def _slow_policy_failures(rec: dict) -> list:
     return []
 
 
+@pytest.mark.realtime
 def test_a_policy_slower_than_its_control_period_delays_its_targets_not_the_cycle():
     # 60 ms per call, busy-waiting (holding its interpreter's GIL), at a 50 ms control period.
     _first_run_that_passes(
@@ -187,6 +193,7 @@ def _cycle_kept_its_rate(timing: dict) -> bool:
             and timing["overruns"] <= 0.5 * timing["cycles"])
 
 
+@pytest.mark.realtime
 def test_a_slow_policy_in_a_thread_of_the_cycle_stalls_it_and_the_rate_check_sees_it():
     # The same policy in a thread of the controller's process holds the GIL while it busy-waits:
     # what the process runner exists for, and proof that the check above can fail.

@@ -284,6 +284,7 @@ def test_every_state_change_is_logged(robot, make_controller, caplog):
         assert any(f"{e.previous.value} -> {e.state.value}" in m for m in messages)
 
 
+@pytest.mark.realtime
 def test_a_policy_answer_asked_before_a_stop_is_not_used_after_re_arming(robot, make_controller, config):
     import dataclasses
 
