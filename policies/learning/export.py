@@ -73,8 +73,8 @@ def export_model(
     residual_gate: str | None = None,
 ) -> Path:
     """Write ``policy.safetensors`` and ``policy.json`` into ``out_dir`` (``mirror_average``:
-    the runtime averages the network with its mirror image, policies.runtime; ``residual_gate``:
-    a gate for a residual policy, policies.gates, else the run config's, if any)."""
+    the runtime averages the network with its mirror image, policies.runtime.exported; ``residual_gate``:
+    a gate for a residual policy, policies.runtime.gates, else the run config's, if any)."""
     from stable_baselines3 import A2C, TD3
 
     model_path = Path(model_path)
@@ -105,7 +105,7 @@ def export_model(
     if vecnormalize_path:
         import pickle
 
-        # Our own training run's VecNormalize (written by policies.training on this machine).
+        # Our own training run's VecNormalize (written by policies.learning.training on this machine).
         with open(vecnormalize_path, "rb") as f:
             vn = pickle.load(f)
         meta["observation_normalization"] = {
@@ -125,20 +125,20 @@ def export_model(
             raise ValueError(f"residual gate {gate!r} for a policy that is not a residual (its run's residual_scale is 0)")
         meta["residual_gate"] = gate
     if run.get("config", {}).get("baseline_belly_push"):
-        meta["baseline_belly_push"] = True  # the baseline it was trained over (policies.baseline)
+        meta["baseline_belly_push"] = True  # the baseline it was trained over (policies.runtime.baseline)
     if mirror_average:
         meta["mirror_average"] = True
     return _write_export(out_dir, tensors, meta)
 
 
 def export_mirror_averaged(policy_dir: str | Path, out_dir: str | Path) -> Path:
-    """Copy an exported policy with mirror averaging switched on (policies.runtime): the same
+    """Copy an exported policy with mirror averaging switched on (policies.runtime.exported): the same
     weights, acting left-right symmetrically.  The source is validated by the loader first."""
     return _copy_with(policy_dir, out_dir, "mirror_average", True)
 
 
 def export_gated(policy_dir: str | Path, out_dir: str | Path, gate: str) -> Path:
-    """Copy an exported residual policy with a residual gate (policies.gates): the same weights,
+    """Copy an exported residual policy with a residual gate (policies.runtime.gates): the same weights,
     with the correction shut off where the gate says the baseline acts alone."""
     from ..runtime.gates import check_gate
 
@@ -148,7 +148,7 @@ def export_gated(policy_dir: str | Path, out_dir: str | Path, gate: str) -> Path
 
 def export_with_belly_push(policy_dir: str | Path, out_dir: str | Path) -> Path:
     """Copy an exported residual policy so that the baseline under it has its belly_push rule
-    (policies.baseline): the same weights over a baseline that acts differently where the
+    (policies.runtime.baseline): the same weights over a baseline that acts differently where the
     terrain reaches the belly.  A policy trained over the plain baseline is a new candidate
     with it, to be measured as one.  A plain (non-residual) policy is refused by the loader's
     check of the copy, as a gate on one is."""
@@ -189,7 +189,7 @@ _SHARED_KEYS = ("format", "format_version", "robot_name", "robot_description_has
 
 def export_ensemble(policy_dirs: list[str | Path], out_dir: str | Path) -> Path:
     """Write one exported policy whose network output is the mean of the given exported
-    policies' outputs (each as exported, mirror-averaged or not; policies.runtime).  The members
+    policies' outputs (each as exported, mirror-averaged or not; policies.runtime.exported).  The members
     are validated by the loader and must agree on observation, action, control rate, robot and
     residual scale; their weights are copied, so the ensemble stands on its own."""
     from safetensors.numpy import load_file

@@ -9,7 +9,7 @@ network sees the same observation; the baseline is a fixed, numpy-only
 function of it, so the exported policy stays a pure function of the
 observation and the runtime computes both parts.
 
-A gate (policies.gates; none by default) shuts the correction off where the
+A gate (policies.runtime.gates; none by default) shuts the correction off where the
 baseline is to act alone.
 """
 
@@ -45,7 +45,7 @@ class ResidualActionWrapper(gym.Wrapper):
         correction = gated_correction(self.gate, self.baseline, self._obs, action)
         obs, r, term, trunc, info = self.env.step(combine(self.baseline(self._obs), correction, self.scale))
         self._obs = obs
-        # For the reward term residual_size (policies.rewards): how far the network pulls.
+        # For the reward term residual_size (policies.learning.rewards): how far the network pulls.
         info["residual_size"] = float(np.mean(np.square(np.clip(correction, -1.0, 1.0))))
         return obs, r, term, trunc, info
 

@@ -60,7 +60,7 @@ def flipper_effort(info: dict) -> float:
 
 
 def residual_size(info: dict) -> float:
-    # Mean squared output of a residual policy's network (policies.residual reports it):
+    # Mean squared output of a residual policy's network (policies.learning.residual reports it):
     # a price on leaving the baseline controller, so the correction grows only where it pays.
     return info["residual_size"]
 
@@ -81,7 +81,7 @@ TERMS: dict[str, TermFn] = {
     "flipper_torque": flipper_torque,
     "residual_size": residual_size,
 }
-# Terms that only a residual policy's environment reports (policies.residual.ResidualActionWrapper).
+# Terms that only a residual policy's environment reports (policies.learning.residual.ResidualActionWrapper).
 RESIDUAL_TERMS = ("residual_size",)
 SHAPING = "shaping"  # the potential-based term, computed by the wrapper
 

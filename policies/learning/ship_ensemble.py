@@ -6,7 +6,7 @@ judges it (a script).
 
 A member is an exported policy folder and the checkpoint (training steps) it was exported at.
 Writes policy.safetensors + policy.json (`flipper export --ensemble` of the members: their
-networks' outputs are averaged, policies.runtime), members/seedS_STEPS/training.json and
+networks' outputs are averaged, policies.runtime.exported), members/seedS_STEPS/training.json and
 evaluations.json (each member's run: command, the full training config, which all members
 share, seed, versions, machine; held-out evaluations during training), learning_curve.png (all members'
 held-out curves, each exported checkpoint circled) and README.md with the commands that

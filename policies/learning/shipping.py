@@ -71,7 +71,7 @@ def baseline_on_held_out(meta: dict) -> float:
 
 
 def suite_results(folder: Path, name: str) -> dict[str, Path]:
-    """report_policies' result files for policy ``name`` in ``folder``, by suite:
+    """policies.learning.report's result files for policy ``name`` in ``folder``, by suite:
     NAME_SUITE.json for each shipped suite (so td3_4envs_hard.json is not td3's)."""
     found = {}
     for f in sorted(folder.glob(f"{name}_*.json")):
@@ -86,10 +86,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--run", required=True)
     ap.add_argument("--name", required=True, help="folder name under policies/shipped/")
     ap.add_argument("--checkpoint", default="best", help="best, final, or a step count (default: best)")
-    ap.add_argument("--evals", default=None, help="folder of report_policies results (NAME_SUITE.json) to ship with it")
+    ap.add_argument("--evals", default=None, help="folder of policies.learning.report results (NAME_SUITE.json) to ship with it")
     ap.add_argument("--eval-name", default=None, help="the policy's name in those results (default: --name)")
-    ap.add_argument("--mirror-average", action="store_true", help="export it mirror-averaged (left-right symmetric; policies.runtime)")
-    ap.add_argument("--residual-gate", default=None, metavar="GATE", help="export a residual policy with this gate (policies.gates; stairs_up: the baseline alone on a flight of stairs up)")
+    ap.add_argument("--mirror-average", action="store_true", help="export it mirror-averaged (left-right symmetric; policies.runtime.exported)")
+    ap.add_argument("--residual-gate", default=None, metavar="GATE", help="export a residual policy with this gate (policies.runtime.gates; stairs_up: the baseline alone on a flight of stairs up)")
     ap.add_argument("--note", default=None, help="a paragraph for the card's Figures section: how the policy was chosen and what it reaches")
     args = ap.parse_args(argv)
     run = Path(args.run)

@@ -56,7 +56,7 @@ class TrainConfig(Checked):
     algo: str = setting(choices=ALGOS)
     env: str = "Flipper-Mixed-v0"
     reward: str = setting("dense", choices=PRESETS)
-    # Weights that override the preset's (policies.rewards.RewardConfig.weights).
+    # Weights that override the preset's (policies.learning.rewards.RewardConfig.weights).
     reward_weights: dict[str, float] = field(default_factory=dict)
     n_envs: int = setting(2, low=1)
     vec_env: str = setting("subproc", choices=("subproc", "dummy"))  # dummy: one process
@@ -68,11 +68,11 @@ class TrainConfig(Checked):
     # difficulty range): the held-out evaluation keeps env_kwargs, so checkpoints
     # are still picked on the distribution the policy is measured on.
     train_env_kwargs: dict[str, Any] = field(default_factory=dict)
-    # Learn a correction of the baseline controller (policies.residual); 0 learns from scratch.
+    # Learn a correction of the baseline controller (policies.learning.residual); 0 learns from scratch.
     residual_scale: float = setting(0.0, low=0.0)
-    # Where the baseline acts alone (policies.gates; e.g. "stairs_up"); None: the correction acts everywhere.
+    # Where the baseline acts alone (policies.runtime.gates; e.g. "stairs_up"); None: the correction acts everywhere.
     residual_gate: str | None = setting(None, choices=(*GATES, None))
-    # The baseline under a residual policy with its belly_push rule (policies.baseline); the export
+    # The baseline under a residual policy with its belly_push rule (policies.runtime.baseline); the export
     # records it, so the runtime builds the same baseline.
     baseline_belly_push: bool = False
     # Zero the policy's output layer at the start, so a residual policy begins as

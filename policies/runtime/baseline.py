@@ -20,7 +20,7 @@ operator:
 
 ``stairs_up_ahead`` tells a flight of stairs up from the other obstacles in the
 same heightmap; a residual policy's gate uses it to hand a flight back to these
-rules (policies.gates).
+rules (policies.runtime.gates).
 """
 
 from __future__ import annotations

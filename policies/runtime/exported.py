@@ -195,7 +195,7 @@ class ExportedPolicy(Policy):
 
     def correction(self, obs: np.ndarray) -> np.ndarray:
         """A residual policy's correction as applied: the network's output where its gate is
-        open (everywhere without a gate), zeros where it is shut (policies.gates)."""
+        open (everywhere without a gate), zeros where it is shut (policies.runtime.gates)."""
         from .gates import gate_open
 
         if self._baseline is None:

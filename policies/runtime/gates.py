@@ -1,7 +1,7 @@
 """Residual gates: where a residual policy's correction acts and where the baseline acts alone.
 
 action = clip(baseline(obs) + scale * network(obs), -1, 1) where the gate is open,
-clip(baseline(obs), -1, 1) where it is shut (policies.residual; the runtime computes the same).
+clip(baseline(obs), -1, 1) where it is shut (policies.learning.residual; the runtime computes the same).
 
 ``stairs_up`` shuts on a flight of stairs up (BaselineController.stairs_up_ahead): the hand-made
 rules climb flights of stairs up more often than the learned corrections do.  numpy only, like

@@ -1,4 +1,4 @@
-"""The fault relay's record of lost heartbeats (tools/fault_matrix judges drop scenarios by it)."""
+"""The fault relay's record of lost heartbeats (integration.fault_matrix judges drop scenarios by it)."""
 
 import dataclasses
 import os

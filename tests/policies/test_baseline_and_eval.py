@@ -200,7 +200,7 @@ def test_an_episode_does_not_depend_on_the_worker_count_or_the_episodes_before_i
 
 
 def test_stairs_detector_flags_flights_of_stairs_up_and_hardly_any_other_obstacle():
-    """BaselineController.stairs_up_ahead (the residual gate "stairs_up", policies.gates): on most
+    """BaselineController.stairs_up_ahead (the residual gate "stairs_up", policies.runtime.gates): on most
     steps of a flight of stairs up, its approach included; on no more than 5% of the steps of the
     obstacles it must not take for stairs, at their steepest (a 35 deg ramp, a 0.5 m step)."""
     shares = {}

@@ -163,7 +163,7 @@ def test_mirror_averaged_policy_is_left_right_symmetric_and_matches_stable_basel
 
 def test_gated_residual_policy_acts_as_the_baseline_on_stairs_up_and_as_before_elsewhere(trained, tmp_path):
     """`flipper export --policy P --residual-gate stairs_up`: the same weights, the correction shut off
-    where the baseline sees a flight of stairs up (policies.gates), the plain policy's action elsewhere;
+    where the baseline sees a flight of stairs up (policies.runtime.gates), the plain policy's action elsewhere;
     a training run's gate (its config's residual_gate) is exported with it."""
     from flipperctl.policies.runtime.baseline import BaselineController
     from flipperctl.sim.env import FlipperEnv
@@ -227,7 +227,7 @@ def test_gated_residual_policy_acts_as_the_baseline_on_stairs_up_and_as_before_e
 
 def test_residual_policy_re_exported_over_the_belly_push_baseline(trained, tmp_path):
     """`flipper export --policy P --belly-push`: the same weights over the baseline with its
-    belly_push rule (policies.baseline): the plain policy's action plus the rule's change where
+    belly_push rule (policies.runtime.baseline): the plain policy's action plus the rule's change where
     the terrain reaches the belly, the same action elsewhere. A training run's setting is exported
     with it; a plain (non-residual) policy, a second re-export and a non-boolean are refused."""
     from flipperctl.policies.runtime.baseline import BaselineController
@@ -300,8 +300,8 @@ def test_cli_export_of_a_checkpoint_keeps_the_runs_residual_scale(trained, tmp_p
         main(["export", "--run", str(run), "--checkpoint", "300", "--out", str(tmp_path / "c")])
 
 
-def test_ship_policy_takes_only_its_own_suite_results(tmp_path):
-    # report_policies writes NAME_SUITE.json for every policy into one folder;
+def test_shipping_takes_only_its_own_suite_results(tmp_path):
+    # policies.learning.report writes NAME_SUITE.json for every policy into one folder;
     # td3_4envs_hard.json must not ship with td3 as a suite called "4envs_hard".
     from flipperctl.policies.learning.shipping import suite_results
 
