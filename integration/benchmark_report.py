@@ -19,10 +19,22 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
 
-ROOT = Path("benchmarks")
-BENCHMARKS_MD = Path("BENCHMARKS.md")
+
+
+def checkout_root() -> Path:
+    """The checkout this package runs from: the folder holding BENCHMARKS.md beside the layer
+    folders (integration/ among them). Outside a checkout (an installed package), the
+    current directory."""
+    for folder in Path(__file__).resolve().parents:
+        if (folder / "BENCHMARKS.md").is_file() and (folder / "integration").is_dir():
+            return folder
+    return Path.cwd()
+
+
+CHECKOUT = checkout_root()
+ROOT = CHECKOUT / "benchmarks"
+BENCHMARKS_MD = CHECKOUT / "BENCHMARKS.md"
 SUITES = ("nominal_mixed_200", "hard_mixed_200")  # the suites the shipped policies are compared on
-AREAS = ("sim_throughput", "learner", "policies", "agreement", "hal_timing", "fault_matrix", "gc_pause")
 
 
 class MissingResult(FileNotFoundError):
@@ -45,7 +57,7 @@ def load_average() -> float | None:
 
 
 def envelope(area: str, command: str, results: Any, load_start: float | None, wall_seconds: float) -> dict[str, Any]:
-    return {"area": area, "command": command, "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+    return {"area": area, "command": command, "date": _utc_minute(),
             "machine": machine(), "load_average": {"start": load_start, "end": load_average()},
             "wall_seconds": round(wall_seconds, 1), "results": results}
 
@@ -91,15 +103,25 @@ def baseline_under(policy_json: dict) -> str:
 
 
 def eval_command(policy: str, suite: str, path: Path) -> str:
+    """The command that writes ``path``; a path inside the checkout is named from its root."""
+    try:
+        path = Path(path).resolve().relative_to(CHECKOUT)
+    except ValueError:
+        pass
     return f"flipper eval --policy {policy} --suite {suite} --workers 1 --json {path.as_posix()}"
+
+
+def _utc_minute() -> str:
+    return datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
 
 
 def evaluate_baselines(suites: tuple[str, ...] = SUITES, workers: int = 1, root: Path = ROOT, shipped_dir: Path | None = None,
                        force: bool = False, command: str = "flipper bench policies") -> dict:
     """Evaluate the plain baseline and every baseline a shipped policy stands on, on ``suites``
-    (the output of `flipper eval --json`, one file each under ROOT/eval), and record them in
-    ROOT/policies.json. Evaluation is deterministic by seed, so a file already there is kept
-    unless ``force``: rerunning it gives the same episodes."""
+    (the output of `flipper eval --json`, one file each under ROOT/eval, with the date it was
+    written in its field ``written``), and record them in ROOT/policies.json. Evaluation is
+    deterministic by seed, so a file already there is kept unless ``force``: rerunning it gives
+    the same episodes."""
     from ..policies.learning.evaluation import evaluate, load_suite
     from ..policies.runtime.exported import SHIPPED_DIR
 
@@ -112,8 +134,9 @@ def evaluate_baselines(suites: tuple[str, ...] = SUITES, workers: int = 1, root:
             path = root / "eval" / f"{policy}_{suite}.json"
             if force or not path.exists():
                 res = evaluate(policy, load_suite(suite), workers=workers)
-                write(path, dict(res, episodes=[{k: v for k, v in r.items() if k != "trace"} for r in res["episodes"]]))
-            written = datetime.fromtimestamp(path.stat().st_mtime, timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+                write(path, dict(res, episodes=[{k: v for k, v in r.items() if k != "trace"} for r in res["episodes"]], written=_utc_minute()))
+            # The date travels inside the file: a file's mtime is the time it was checked out.
+            written = json.loads(path.read_text()).get("written", "date not recorded")
             runs.append({"policy": policy, "suite": suite, "file": path.relative_to(root).as_posix(), "command": eval_command(policy, suite, path),
                          "written": written})
     write(root / "policies.json", envelope("policies", command, {"suites": list(suites), "baselines": runs}, load, time.time() - t0))
@@ -188,7 +211,6 @@ def render_policies(rec: dict, shipped: dict[str, Path], root: Path = ROOT) -> l
              "and the exact McNemar p-value. Evaluation is deterministic by seed: machine and load do not change these figures.", "",
              "| policy | baseline beside it | " + " | ".join(f"{s}: policy | baseline | won / lost (p)" for s in suites) + " |",
              "|---|---|" + "---|---|---|" * len(suites)]
-    evals = {}
     for name, folder in shipped.items():
         under = baseline_under(json.loads((folder / "policy.json").read_text()))
         cells = []
@@ -197,7 +219,6 @@ def render_policies(rec: dict, shipped: dict[str, Path], root: Path = ROOT) -> l
             ref = loaded(base[(under, s)])
             po = paired_outcomes(mine["episodes"], ref["episodes"])
             cells += [cell(mine["summary"]), cell(ref["summary"]), f"{po['won']} / {po['lost']} ({po['p_value']:.2g})"]
-            evals[(name, s)] = mine
         lines.append(f"| {name} | {under} | " + " | ".join(cells) + " |")
     plain = {s: loaded(base[("baseline", s)])["summary"] for s in suites}
     lines += ["| baseline | - | " + " | ".join(f"{cell(plain[s])} | - | -" for s in suites) + " |", "",
@@ -314,6 +335,7 @@ COMMANDS = {
     "agreement": "flipper bench agreement", "hal_timing": "flipper bench hardware", "fault_matrix": "flipper bench faults",
     "gc_pause": "flipper bench gc",
 }
+AREAS = tuple(COMMANDS)  # the result files the report reads, in the order it shows them
 
 
 def render(root: Path = ROOT, shipped_dir: Path | None = None) -> str:

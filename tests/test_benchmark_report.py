@@ -19,6 +19,34 @@ def test_committed_benchmarks_md_is_what_the_committed_results_render():
     assert flipper(["bench", "report", "--check", "--out", str(REPO / "BENCHMARKS.md"), "--results", str(REPO / "benchmarks")]) == 0
 
 
+def test_report_check_finds_the_checkout_from_any_working_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert br.ROOT == REPO / "benchmarks" and br.BENCHMARKS_MD == REPO / "BENCHMARKS.md"
+    assert flipper(["bench", "report", "--check"]) == 0
+    assert list(tmp_path.iterdir()) == []  # checked in the checkout, nothing written here
+
+
+def test_the_baseline_commands_name_their_files_from_the_checkout_root(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    path = br.ROOT / "eval" / "baseline_hard_mixed_200.json"
+    assert br.eval_command("baseline", "hard_mixed_200", path).endswith("--json benchmarks/eval/baseline_hard_mixed_200.json")
+
+
+def test_the_agreement_table_names_the_shipped_policy_it_measured():
+    text = (REPO / "BENCHMARKS.md").read_text()
+    rec = json.loads((REPO / "benchmarks" / "agreement.json").read_text())
+    assert {r["policy"] for r in rec["results"]} == {"shipped"}
+    lines = br.render_agreement(rec)
+    assert "Policy `shipped`: policies/shipped/td3_mixed." in lines
+    assert "\nPolicy `shipped`: policies/shipped/td3_mixed.\n" in text
+
+
+def test_committed_baseline_evaluations_carry_the_date_they_were_written():
+    rec = json.loads((REPO / "benchmarks" / "policies.json").read_text())
+    for b in rec["results"]["baselines"]:
+        assert json.loads((REPO / "benchmarks" / b["file"]).read_text())["written"] == b["written"]
+
+
 # --- synthetic results ---------------------------------------------------------------------
 
 def _episodes(successes: list[bool]) -> list[dict]:
@@ -164,3 +192,28 @@ def test_baseline_evaluations_cover_every_baseline_a_shipped_policy_stands_on_an
     assert [b["file"] for b in rec["results"]["baselines"]] == ["eval/baseline_nominal_mixed_200.json", "eval/baseline-belly-push_nominal_mixed_200.json"]
     br.evaluate_baselines(("nominal_mixed_200",), root=root, shipped_dir=shipped)
     assert len(calls) == 2  # deterministic by seed: the files already there are kept
+
+
+def test_the_date_of_a_baseline_evaluation_is_the_one_stored_in_it_not_the_file_time(results, tmp_path, monkeypatch):
+    import os
+
+    from flipperctl.policies.learning import evaluation
+
+    _, shipped = results
+    root = tmp_path / "fresh"
+
+    def fake_evaluate(policy, suite, workers=1, **kw):
+        return {"suite": suite["name"], "policy": policy, "episodes": [{"entry": "mixed", "seed": 1, "success": True}],
+                "summary": {"episodes": 1, "success_rate": 1.0}}
+
+    monkeypatch.setattr(evaluation, "evaluate", fake_evaluate)
+    br.evaluate_baselines(("nominal_mixed_200",), root=root, shipped_dir=shipped)
+    path = root / "eval" / "baseline_nominal_mixed_200.json"
+    stored = json.loads(path.read_text())["written"]
+    assert stored.endswith(" UTC") and len(stored) == len("2030-01-01 00:00 UTC")
+    # A fresh checkout: the file's time is the checkout's, its content the evaluation's.
+    path.write_text(json.dumps(dict(json.loads(path.read_text()), written="2030-01-01 00:00 UTC")))
+    os.utime(path, (4102444800, 4102444800))  # 2100-01-01
+    br.evaluate_baselines(("nominal_mixed_200",), root=root, shipped_dir=shipped)
+    runs = json.loads((root / "policies.json").read_text())["results"]["baselines"]
+    assert runs[0]["file"] == "eval/baseline_nominal_mixed_200.json" and runs[0]["written"] == "2030-01-01 00:00 UTC"

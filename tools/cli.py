@@ -191,6 +191,7 @@ def _add_bench(sub) -> None:
     po.add_argument("--suites", nargs="+", default=None, help="suites (default: nominal_mixed_200 hard_mixed_200)")
     po.add_argument("--workers", type=int, default=1, help="processes to run episodes in (default: 1)")
     po.add_argument("--force", action="store_true", help="evaluate again even where a result file is there")
+    po.add_argument("--results", default=None, metavar="DIR", help="the results folder (default: benchmarks/ of the checkout)")
     po.set_defaults(func=_bench_policies)
     for name, module, text in (("agreement", agreement, "simulator-only against over-CAN success on the same seeds"),
                                ("faults", fault_matrix, "the fault-injection matrix over virtual CAN, in real time"),
@@ -200,8 +201,8 @@ def _add_bench(sub) -> None:
         q.set_defaults(func=lambda args, _run=module.run: _run(args, args.command_line))
     r = bsub.add_parser("report", help="render BENCHMARKS.md from the results in benchmarks/", description="Renders BENCHMARKS.md from benchmarks/*.json and the shipped policies' training.json and eval_SUITE.json.")
     r.add_argument("--check", action="store_true", help="only compare: exit 1 where BENCHMARKS.md differs from what the results render")
-    r.add_argument("--out", default="BENCHMARKS.md", help="the file to write or check (default: BENCHMARKS.md)")
-    r.add_argument("--results", default="benchmarks", help="the results folder (default: benchmarks)")
+    r.add_argument("--out", default=None, help="the file to write or check (default: BENCHMARKS.md of the checkout)")
+    r.add_argument("--results", default=None, metavar="DIR", help="the results folder (default: benchmarks/ of the checkout)")
     r.set_defaults(func=_bench_report)
 
 
@@ -232,16 +233,17 @@ def _bench_learner(args) -> int:
 
 
 def _bench_policies(args) -> int:
-    from ..integration.benchmark_report import SUITES, evaluate_baselines
+    from ..integration.benchmark_report import ROOT, SUITES, evaluate_baselines
 
-    evaluate_baselines(tuple(args.suites or SUITES), args.workers, force=args.force, command=args.command_line)
+    evaluate_baselines(tuple(args.suites or SUITES), args.workers, root=Path(args.results) if args.results else ROOT,
+                       force=args.force, command=args.command_line)
     return 0
 
 
 def _bench_report(args) -> int:
-    from ..integration.benchmark_report import report
+    from ..integration.benchmark_report import BENCHMARKS_MD, ROOT, report
 
-    return report(Path(args.out), Path(args.results), check=args.check)
+    return report(Path(args.out) if args.out else BENCHMARKS_MD, Path(args.results) if args.results else ROOT, check=args.check)
 
 
 def _add_drive(sub) -> None:
