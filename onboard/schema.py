@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import re
 import tomllib
 import types
 import typing
@@ -29,7 +30,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, Self
 
-__all__ = ["Checked", "ConfigError", "build", "check", "load", "merge", "read_layers", "setting"]
+__all__ = ["Checked", "ConfigError", "build", "check", "extends_finder", "load", "merge", "named_file", "origin", "read_layers", "setting"]
 
 
 class ConfigError(ValueError):
@@ -345,9 +346,60 @@ def read_toml(path: Path) -> dict:
         raise ConfigError("", f"is not valid TOML: {exc}", file=path) from None
 
 
+def named_file(name_or_path: str | Path, folder: Path, kind: str) -> Path:
+    """A TOML file: ``name_or_path`` itself where it exists, else ``folder``/NAME.toml (the files
+    that ship with the package); the error names the ``kind`` of file and the ones in ``folder``."""
+    path = Path(name_or_path)
+    if path.exists():
+        return path
+    candidate = folder / f"{name_or_path}.toml"
+    if not candidate.exists():
+        shipped = ", ".join(sorted(f.stem for f in folder.glob("*.toml")))
+        raise FileNotFoundError(f"no {kind} {name_or_path}: give a TOML file or one of {shipped} (in {folder})")
+    return candidate
+
+
+def extends_finder(folder: Path, kind: str) -> Callable[[str, Path], Path]:
+    """What ``extends = NAME`` names, for :func:`read_layers`: a file beside the extending one
+    (NAME or NAME.toml), else the :func:`named_file` of ``folder``."""
+
+    def find(name: str, beside: Path) -> Path:
+        for candidate in (beside / name, beside / f"{name}.toml"):
+            if candidate.is_file():
+                return candidate
+        return named_file(name, folder, kind)
+
+    return find
+
+
+def _set_origins(origins: dict[str, Path], data: dict, file: Path, prefix: str = "") -> None:
+    """Record ``file`` as the origin of every key of ``data`` (dotted paths, tables descended)."""
+    for key, value in data.items():
+        dotted = f"{prefix}{key}"
+        if not isinstance(value, dict):  # replaces whatever was below it
+            for stale in [k for k in origins if k.startswith(dotted + ".")]:
+                del origins[stale]
+        origins[dotted] = file
+        if isinstance(value, dict):
+            _set_origins(origins, value, file, dotted + ".")
+
+
+def origin(origins: dict[str, Path], field: str, default: Path) -> Path:
+    """The file that set ``field`` (``inner.a``, ``entry[2].difficulty``): the origin of the
+    longest recorded prefix of its dotted path, else ``default``."""
+    path = re.split(r"\[", field, maxsplit=1)[0]  # a list is set whole, by one file
+    parts = path.split(".") if path else []
+    for n in range(len(parts), 0, -1):
+        found = origins.get(".".join(parts[:n]))
+        if found is not None:
+            return found
+    return default
+
+
 def read_layers(path: str | Path, find: Callable[[str, Path], Path]) -> tuple[dict, dict[str, Path]]:
-    """The plain data of ``path`` with its ``extends`` chain laid under it, and for each top-level
-    key the file that set it last.  ``find(name, folder)`` turns an ``extends`` value into a file
+    """The plain data of ``path`` with its ``extends`` chain laid under it, and for each key, by
+    its dotted path (``inner.a``; tables also by their own path), the file that set it last
+    (see :func:`origin`).  ``find(name, folder)`` turns an ``extends`` value into a file
     (``folder``: the extending file's folder)."""
     chain: list[tuple[Path, dict]] = []
     path = Path(path)
@@ -370,7 +422,7 @@ def read_layers(path: str | Path, find: Callable[[str, Path], Path]) -> tuple[di
     origins: dict[str, Path] = {}
     for p, data in reversed(chain):
         merged = merge(merged, data)
-        origins.update({k: p for k in data})
+        _set_origins(origins, data, p)
     return merged, origins
 
 
@@ -384,7 +436,7 @@ def load(cls: type, path: str | Path, find: Callable[[str, Path], Path] | None =
         check(obj)
     except ConfigError as exc:
         exc = _as(cls, exc)
-        exc.file = origins.get(exc.field.split(".")[0].split("[")[0], path)
+        exc.file = origin(origins, exc.field, path)
         raise exc from None
     return obj
 

@@ -11,7 +11,7 @@ import shlex
 import pytest
 
 from flipperctl.hardware import HardwareConfig, HardwareConfigError
-from flipperctl.onboard.schema import ConfigError
+from flipperctl.onboard.schema import Checked, ConfigError, load, origin, setting
 from flipperctl.policies.learning.evaluation import SUITE_DIR, load_suite, suite_seeds
 from flipperctl.policies.learning.training import CONFIG_DIR, TrainConfig
 from flipperctl.policies.runtime.exported import SHIPPED_DIR
@@ -89,6 +89,47 @@ def test_an_error_names_the_file_that_set_the_bad_field(tmp_path):
         TrainConfig.load(tmp_path / "child.toml")
     assert err.value.file == tmp_path / "parent.toml" and err.value.field == "vec_env"
     assert str(err.value) == f"{tmp_path / 'parent.toml'}: vec_env: must be one of subproc, dummy; got 'threads'"
+
+
+@dataclasses.dataclass
+class _Inner(Checked):
+    a: int = setting(0, low=0)
+    b: int = setting(0, low=0)
+
+
+@dataclasses.dataclass
+class _Outer(Checked):
+    inner: _Inner = dataclasses.field(default_factory=_Inner)
+    n: int = 0
+
+
+def test_an_error_in_a_table_names_the_file_that_set_the_bad_key_not_the_last_to_touch_the_table(tmp_path):
+    (tmp_path / "base.toml").write_text("n = 1\n[inner]\na = -1\n")
+    (tmp_path / "child.toml").write_text('extends = "base.toml"\n[inner]\nb = 2\n')
+    with pytest.raises(ConfigError) as err:
+        load(_Outer, tmp_path / "child.toml")
+    assert err.value.field == "inner.a" and err.value.file == tmp_path / "base.toml"
+    (tmp_path / "fixed.toml").write_text('extends = "child.toml"\n[inner]\na = 3\nb = -2\n')
+    with pytest.raises(ConfigError) as err:
+        load(_Outer, tmp_path / "fixed.toml")
+    assert err.value.field == "inner.b" and err.value.file == tmp_path / "fixed.toml"
+
+
+def test_a_suite_error_in_a_nested_table_names_the_file_that_set_it(tmp_path):
+    (tmp_path / "base.toml").write_text('[[entry]]\nterrain = "flat"\n[entry.config.terrain]\nfamily = "lava"\n')
+    (tmp_path / "child.toml").write_text('extends = "base.toml"\nseed = 5\n')
+    with pytest.raises(ConfigError) as err:
+        load_suite(tmp_path / "child.toml")
+    assert err.value.field.startswith("entry[0].config") and err.value.file == tmp_path / "base.toml"
+
+
+def test_the_origin_of_a_field_is_that_of_its_longest_recorded_prefix(tmp_path):
+    base, child = tmp_path / "base.toml", tmp_path / "child.toml"
+    origins = {"inner": child, "inner.a": base, "inner.b": child, "entry": base}
+    assert origin(origins, "inner.a", child) == base and origin(origins, "inner.b", child) == child
+    assert origin(origins, "inner.c.d", base) == child  # the file that last set a key of the table
+    assert origin(origins, "entry[2].difficulty", child) == base
+    assert origin(origins, "other", child) == child
 
 
 # A bad field in each file kind: the error names the file, the field and what is allowed there.

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ...onboard.schema import Checked, ConfigError, build, check, read_layers, setting
+from ...onboard.schema import Checked, ConfigError, build, check, extends_finder, named_file, origin, read_layers, setting
 from ...sim.config import TERRAIN_FAMILIES, EnvConfig
 
 SUITE_DIR = Path(__file__).resolve().parent.parent / "suites"
@@ -81,27 +81,13 @@ class Suite(Checked):
 
 def suite_path(name_or_path: str | Path) -> Path:
     """A suite file: ``name_or_path`` itself, else policies/suites/NAME.toml."""
-    p = Path(name_or_path)
-    if p.exists():
-        return p
-    p = SUITE_DIR / f"{name_or_path}.toml"
-    if not p.exists():
-        shipped = ", ".join(sorted(f.stem for f in SUITE_DIR.glob("*.toml")))
-        raise FileNotFoundError(f"no suite {str(name_or_path)!r}: give a TOML file or one of {shipped}")
-    return p
-
-
-def _find_suite(name: str, folder: Path) -> Path:
-    for candidate in (folder / name, folder / f"{name}.toml"):
-        if candidate.is_file():
-            return candidate
-    return suite_path(name)
+    return named_file(name_or_path, SUITE_DIR, "suite")
 
 
 def read_suite(name_or_path: str | Path) -> Suite:
     """The checked suite of a file or of a name in policies/suites/."""
     path = suite_path(name_or_path)
-    data, origins = read_layers(path, _find_suite)
+    data, origins = read_layers(path, extends_finder(SUITE_DIR, "suite"))
     for own in ("name", "description"):  # each file's own, never its parent's
         if origins.get(own) is not None and origins[own].resolve() != path.resolve():
             data.pop(own)
@@ -110,7 +96,7 @@ def read_suite(name_or_path: str | Path) -> Suite:
         suite = build(Suite, data)
         check(suite)
     except ConfigError as exc:
-        exc.file = origins.get(exc.field.split(".")[0].split("[")[0], path)
+        exc.file = origin(origins, exc.field, path)
         raise
     return suite
 

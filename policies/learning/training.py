@@ -33,7 +33,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ...onboard.schema import Checked, ConfigError, load, setting
+from ...onboard.schema import Checked, ConfigError, extends_finder, load, named_file, setting
 from ..runtime.gates import GATES
 from .rewards import PRESETS, RESIDUAL_TERMS, RewardConfig, RewardWrapper
 
@@ -96,7 +96,7 @@ class TrainConfig(Checked):
     def load(cls, path: str | Path) -> "TrainConfig":
         """The config of a file, or of a name in policies/configs/ (``flipper train --config NAME``),
         with its ``extends`` chain resolved and every field checked; errors name the file."""
-        return load(cls, config_path(path), _find_config)
+        return load(cls, config_path(path), extends_finder(CONFIG_DIR, "config file"))
 
     def to_dict(self) -> dict:
         """Plain data, as run.json and training.json record it."""
@@ -137,22 +137,7 @@ class TrainConfig(Checked):
 
 def config_path(name_or_path: str | Path) -> Path:
     """A config file: ``name_or_path`` itself, else policies/configs/NAME.toml."""
-    path = Path(name_or_path)
-    if path.exists():
-        return path
-    candidate = CONFIG_DIR / f"{name_or_path}.toml"
-    if not candidate.exists():
-        shipped = ", ".join(sorted(p.stem for p in CONFIG_DIR.glob("*.toml")))
-        raise FileNotFoundError(f"no config file {path} (nor {candidate}); the configs in {CONFIG_DIR}: {shipped}")
-    return candidate
-
-
-def _find_config(name: str, folder: Path) -> Path:
-    """What ``extends = NAME`` names: a file beside the extending one (NAME or NAME.toml), else a config of policies/configs/."""
-    for candidate in (folder / name, folder / f"{name}.toml"):
-        if candidate.is_file():
-            return candidate
-    return config_path(name)
+    return named_file(name_or_path, CONFIG_DIR, "config file")
 
 
 @functools.cache
