@@ -73,7 +73,7 @@ from .safety import STOPPED, SafetyState, SafetySupervisor
 from .telemetry import TelemetryWriter
 from .timing import RateScheduler, TimingStats
 
-__all__ = ["ControllerNetwork", "CycleSync", "FlipperController", "Lifecycle"]
+__all__ = ["FlipperController", "Lifecycle"]
 
 logger = logging.getLogger(__name__)
 
@@ -196,7 +196,6 @@ class FlipperController:
         self.network = net
         canopen_rx = net.listeners[0]
         monitor = FrameMonitor(self.stats, canopen_rx.on_message_received)
-        self._monitor = monitor
         self._guard = ReceptionGuard(self.stats)
         listeners: list[can.Listener] = []
         try:
@@ -475,7 +474,7 @@ class FlipperController:
         self.timing.starts.append(sample.started)
         step = self.step_policy(sample.reading, command.safety)
         if self._telemetry is not None:
-            self._record(sample.drives, step)
+            self._record(sample, step)
         self.cycle_index += 1
 
     def read(self) -> CycleSample:
@@ -644,8 +643,8 @@ class FlipperController:
         self.policy_answers += 1
         return invalid
 
-    def _record(self, samples: dict[str, DriveSample], step: PolicyStep) -> None:
-        r = self.reading
+    def _record(self, sample: CycleSample, step: PolicyStep) -> None:
+        r, samples = sample.reading, sample.drives
         assert self._telemetry is not None
         self._telemetry.write({
             "t": r.time, "cycle": self.cycle_index, "safety": self.supervisor.state.value,

@@ -79,8 +79,3 @@ class CycleSync:
 
     def wait(self, timeout: float) -> bool:
         return self._event.wait(timeout)
-
-    @property
-    def missing(self) -> frozenset[int]:
-        with self._lock:
-            return self.expected - self._got
