@@ -27,7 +27,7 @@ from ..hardware.errors import ArmingError
 from ..hardware.timing import RateScheduler, TimingStats
 from ..hardware.virtual import VirtualRobot
 from ..hardware.virtual.faults import FaultRelay, FaultSpec
-from ..sim.plant import SimPerception, SimPlant
+from .sim_plant import SimPerception, SimPlant
 from ..policies.runtime.registry import resolve
 
 _channels = itertools.count()

@@ -170,7 +170,7 @@ def deploy_main(args: argparse.Namespace) -> int:
         if not virtual:
             print("flipper deploy: --plant sim needs the in-process virtual robot", file=sys.stderr)
             return 2
-        from ..sim.plant import SimPerception, SimPlant  # the simulator only when asked for
+        from ..integration.sim_plant import SimPerception, SimPlant  # the simulator only when asked for
 
         plant = SimPlant(args.terrain, tuple(args.difficulty), args.seed)
         perception = SimPerception(plant)

@@ -39,3 +39,14 @@ def test_deploy_path_leaves_out_sim_pybullet_sb3():
     assert "flipperctl.hardware.deploy" in mods and "canopen" in mods
     assert _forbidden(mods) == []
     assert "torch" not in mods  # the built-in policies need no inference runtime
+
+
+def test_the_simulator_imports_nothing_of_the_hardware_layer():
+    mods = _modules_after("""
+        import pkgutil, importlib
+        import flipperctl.sim
+        for m in pkgutil.iter_modules(flipperctl.sim.__path__):
+            importlib.import_module("flipperctl.sim." + m.name)
+    """)
+    assert "flipperctl.sim.env" in mods
+    assert [m for m in mods if m == "flipperctl.hardware" or m.startswith("flipperctl.hardware.")] == []

@@ -5,8 +5,8 @@ world: each drive's position, velocity and torque and the IMU's readings come
 from the simulated robot, and the set-points the drives receive move it.
 SimPerception hands the simulator's heightmap to the controller through the
 hardware layer's PerceptionSource interface, as a real robot's mapping
-pipeline would.  The arrow points from the simulator to the hardware layer's
-interfaces; the hardware layer never imports this module.
+pipeline would.  It joins the two layers here, in integration: neither the
+simulator nor the hardware layer imports this module, nor each other.
 
 A SimPlant builds its course, randomisation and start pose through
 FlipperEnv.reset with the same seed as a simulator-only evaluation, so the two
@@ -22,7 +22,7 @@ import numpy as np
 from ..hardware.perception import PerceptionSource
 from ..hardware.virtual.plant import Plant, PlantCommand
 from ..onboard.state import SensorReading
-from .env import FlipperEnv
+from ..sim.env import FlipperEnv
 
 
 class SimPlant(Plant):
