@@ -98,9 +98,14 @@ def generate_urdf(
     out.append(_shape("collision", box, body_xyz))
     out.append("  </link>\n")
 
-    # Main tracks: end wheels, road wheels spaced evenly between them, and a box
-    # that bridges the gaps between the wheels (5 mm shy of the ground on flat
-    # floor, so the wheels carry the load but an edge cannot catch between them).
+    # Main tracks: the belt, as the box its bottom and top runs bound between the end wheel
+    # axles (flush with the wheels' tangent lines, as a tensioned belt is), the end wheels, and
+    # road wheels spaced evenly between them. A stair nosing under a run meets the box's flat
+    # face, so its contact has the belt's normal; the road wheels carry part of the load on flat
+    # ground (the engine puts a flat face's load on its corners), which is what makes the
+    # skid-steer turning resistance realistic. Primitives, not a convex mesh: the engine's
+    # contact points on a mesh hull are not mirror-symmetric, so the left and right tracks
+    # would behave differently.
     h = 2.0 * t.wheel_radius
     wheel = f'<cylinder radius="{t.wheel_radius:.9g}" length="{t.width:.9g}"/>'
     n_wheels = t.road_wheels + 2
@@ -112,9 +117,8 @@ def generate_urdf(
         out.append(_shape("visual", f'<box size="{_v((2.0 * t.wheel_x, t.width, h))}"/>', (0.0, 0.0, 0.0), material="track"))
         for x in (t.wheel_x, -t.wheel_x):
             out.append(_shape("visual", wheel, (x, 0.0, 0.0), (math.pi / 2, 0.0, 0.0), material="track"))
-        gap = 0.005  # bridge box stops this far above the wheels' bottom line
-        bridge = f'<box size="{_v((2.0 * t.wheel_x, t.width, h - gap))}"/>'
-        out.append(_shape("collision", bridge, (0.0, 0.0, 0.5 * gap)))
+        bridge = f'<box size="{_v((2.0 * t.wheel_x, t.width, h))}"/>'
+        out.append(_shape("collision", bridge, (0.0, 0.0, 0.0)))
         for x in wheel_xs:
             out.append(_shape("collision", wheel, (x, 0.0, 0.0), (math.pi / 2, 0.0, 0.0)))
         out.append("  </link>\n")

@@ -65,9 +65,6 @@ class TractionConfig(Checked):
     damping_ratio: float = setting(0.5, low=0.0, high=1.0)
     bristle_hz: float = setting(4.0, low=0.1, high=10.0)
     terrain_friction: float = setting(0.8, low=0.0, high=3.0)  # bullet friction of the terrain against the body
-    # Main-track contacts on a flat run take the track's normal (sim.tracks.TractionParams says why);
-    # off: every shipped policy and figure was measured without it.
-    flat_belt_normals: bool = False
 
 
 @dataclass

@@ -37,9 +37,6 @@ import numpy as np
 import pybullet as p
 
 
-_FLAT_RUN_COS = math.cos(math.radians(30.0))  # a contact normal this close to a track's z axis is on a flat run
-
-
 @dataclass
 class TractionParams:
     """Contact parameters of the belts; ranges for randomisation live in sim.config."""
@@ -53,15 +50,6 @@ class TractionParams:
     # holds a stationary robot on a slope without adding stiff dynamics.
     bristle_hz: float = 4.0
     traction_scale: float = 1.0  # randomised "track traction" multiplier
-    # The main tracks collide as road wheels plus a bridge box 5 mm shy of them (robot/urdf.py),
-    # so a stair nosing under a track meets a wheel's curve up to ~20 deg off its bottom, and the
-    # engine's normal there leans along the track and holds the robot on the stairs while its
-    # belts slip (docs/track_model.md, "Limits"). A real belt is flat between its wheels: with
-    # flat_belt_normals, a contact on a main track's bottom or top run takes the track's own
-    # normal, for the traction's directions and for the normal force (the engine's lean is
-    # cancelled by an equal and opposite force). Off by default: the shipped policies were
-    # trained and evaluated without it, and their figures hold only for that simulator.
-    flat_belt_normals: bool = False
 
 
 class TrackTraction:
@@ -75,15 +63,12 @@ class TrackTraction:
         total_mass: float,
         dt: float,
         params: TractionParams | None = None,
-        flat_links: frozenset[int] = frozenset(),
     ) -> None:
-        """``link_side`` maps each belt link index to its side: 0 left, 1 right; ``flat_links`` are
-        the main tracks' links (flat runs between wheels, see TractionParams.flat_belt_normals)."""
+        """``link_side`` maps each belt link index to its side: 0 left, 1 right."""
         self.client = client
         self.robot_id = robot_id
         self.link_side = dict(link_side)
         self.links = sorted(self.link_side)
-        self.flat_links = frozenset(flat_links)
         self.dt = dt
         self.total_mass = total_mass
         self.params = params or TractionParams()
@@ -149,7 +134,6 @@ class TrackTraction:
             total_n += ct[9]
         k_all, d_all, dt = self._stiffness / total_n, self._damping / total_n, self.dt
         mu_long, mu_lat = self._mu
-        flat = self.flat_links if self.params.flat_belt_normals else ()
         speed = self.track_speed
         prev = self._prev or {}
         match_r2 = self.match_radius * self.match_radius
@@ -165,16 +149,6 @@ class TrackTraction:
             bx, by, bz = ct[7]
             nx, ny, nz = -bx, -by, -bz  # normalOnB points from the ground into the robot
             normal = ct[9]
-            if li in flat:
-                cos_z = nx * z0 + ny * z1 + nz * z2  # the track's z axis is the base's (fixed mount)
-                if abs(cos_z) > _FLAT_RUN_COS:
-                    # On a flat run the belt's outward normal is -z (bottom) or +z (top). The engine
-                    # pushed with -normal * n: add normal * n - load * f, which leaves -load * f.
-                    sz = 1.0 if cos_z > 0.0 else -1.0
-                    fx, fy, fz = sz * z0, sz * z1, sz * z2
-                    load = normal * abs(cos_z)
-                    apply_force(rid, li, (normal * nx - load * fx, normal * ny - load * fy, normal * nz - load * fz), (px, py, pz), wf, physicsClientId=c)
-                    nx, ny, nz, normal = fx, fy, fz, load
             st = states[li]
             cx, cy, cz = st[0]
             vx, vy, vz = st[6]

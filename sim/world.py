@@ -159,7 +159,7 @@ class TrackedRobotSim:
         # pybullet reports the base's centre of mass; the URDF base frame sits this far from it.
         self._base_inertial_pos = np.asarray(p.getDynamicsInfo(rid, -1, physicsClientId=c)[3])
         total = sum(self._base_masses.values())
-        self.traction = TrackTraction(c, rid, link_side, total, self.dt, flat_links=frozenset(self.track_links))
+        self.traction = TrackTraction(c, rid, link_side, total, self.dt)
 
     def set_course(self, course: Course) -> None:
         """Replace the terrain with ``course``, in the physics client and the ray client."""
@@ -189,7 +189,6 @@ class TrackedRobotSim:
                 damping_ratio=t.damping_ratio,
                 bristle_hz=t.bristle_hz,
                 traction_scale=dyn.track_traction,
-                flat_belt_normals=t.flat_belt_normals,
             )
         )
         p.changeDynamics(rid, -1, lateralFriction=t.terrain_friction * dyn.ground_friction, physicsClientId=c)

@@ -42,8 +42,8 @@
       <material name="track"/>
     </visual>
     <collision>
-      <origin xyz="0 0 0.0025" rpy="0 0 0"/>
-      <geometry><box size="0.5 0.097 0.175"/></geometry>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.5 0.097 0.18"/></geometry>
     </collision>
     <collision>
       <origin xyz="-0.25 0 0" rpy="1.57079633 0 0"/>
@@ -93,8 +93,8 @@
       <material name="track"/>
     </visual>
     <collision>
-      <origin xyz="0 0 0.0025" rpy="0 0 0"/>
-      <geometry><box size="0.5 0.097 0.175"/></geometry>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.5 0.097 0.18"/></geometry>
     </collision>
     <collision>
       <origin xyz="-0.25 0 0" rpy="1.57079633 0 0"/>

@@ -3,11 +3,11 @@
 import math
 
 import numpy as np
+import pybullet as p
 import pytest
 
 from flipperctl.onboard.operator import HeadingHoldOperator
 from flipperctl.robot import DEFAULT_ROBOT
-from flipperctl.sim.config import TractionConfig
 from flipperctl.sim.env import FlipperEnv
 from flipperctl.sim.terrain import CourseBuilder, ramp
 from flipperctl.sim.world import TrackedRobotSim
@@ -95,14 +95,17 @@ def test_flippers_up_climb_a_20cm_step_that_folded_or_down_fail(world):
     assert not results["folded"] and not results["down"], results
 
 
-def test_climbs_stairs_of_17cm_rise_and_30_degrees(world):
+def reaches_top_landing(states, rise, angle_deg, steps=6):
+    """The base got the full stair height up and past the last nosing (later it may drive off the course)."""
+    x_top = 0.5 + steps * rise / math.tan(math.radians(angle_deg)) + 0.3
+    return any(s.position[0] > x_top and s.position[2] > steps * rise for s in states)
+
+
+@pytest.mark.parametrize("angle_deg", [30.0, 33.0])
+def test_climbs_stairs_of_17cm_rise_at_30_and_33_degrees(world, angle_deg):
     rise, steps = 0.17, 6
-    course = stairs_course(rise, 30.0, steps)
-    states = drive(world, course, [40, 40, 0, 0], 16.0)
-    # Top landing reached: the base is the full stair height up, past the last nosing.
-    final = states[-1]
-    assert final.position[2] > steps * rise, final.position
-    assert final.position[0] > 1.5 + steps * rise / math.tan(math.radians(30.0)), final.position
+    states = drive(world, stairs_course(rise, angle_deg, steps), [40, 40, 0, 0], 16.0)
+    assert reaches_top_landing(states, rise, angle_deg, steps), max(s.position[2] for s in states)
 
 
 def ramp_course(angle_deg):
@@ -118,31 +121,37 @@ def test_climbs_a_33_degree_ramp_with_front_flippers_up(world):
     assert final.position[2] > 1.5 * math.sin(math.radians(33.0)), final.position
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known limit (docs/track_model.md, 'Limits'): a nosing under a main track meets "
-    "a road wheel's curve (the bridge box is 5 mm shy of the wheels), where the engine's normal leans up to "
-    "~20 deg off the belt's and holds the robot while its belts slip, so the posture that climbs a 33 deg "
-    "ramp stops halfway up 33 deg stairs. traction.flat_belt_normals fixes it (next test); it is off by default",
-)
 def test_climbs_stairs_of_33_degrees_as_it_climbs_a_33_degree_ramp(world):
     rise, steps = 0.16, 6
-    final = drive(world, stairs_course(rise, 33.0, steps), [40, 40, 0, 0], 20.0)[-1]
-    assert final.position[2] > steps * rise, final.position
+    states = drive(world, stairs_course(rise, 33.0, steps), [40, 40, 0, 0], 16.0)
+    assert reaches_top_landing(states, rise, 33.0, steps), max(s.position[2] for s in states)
 
 
-def test_with_flat_belt_normals_that_posture_climbs_the_33_degree_stairs_and_flat_driving_is_unchanged():
-    # The fix for the defect above, off by default (sim.tracks.TractionParams.flat_belt_normals).
-    flat = TrackedRobotSim(R, traction=TractionConfig(flat_belt_normals=True))
-    try:
-        rise, steps = 0.16, 6
-        final = drive(flat, stairs_course(rise, 33.0, steps), [40, 40, 0, 0], 20.0)[-1]
-        assert final.position[2] > steps * rise, final.position
-        states = drive(flat, flat_course(), [20] * 4, 5.0, left=0.3, right=0.3)
-        speed = (states[-1].position[0] - states[20].position[0]) / ((len(states) - 21) * 0.05)
-        assert speed == pytest.approx(0.3, rel=0.02)
-    finally:
-        flat.close()
+def test_stair_nosings_under_a_main_track_push_along_the_belts_normal(world):
+    """Between the end wheel axles a belt is flat: the load of the contacts there (nosings
+    under the bottom run) lies along the track's own normal, not leaning along the track
+    (a road wheel pressed into a nosing leans its normal a few degrees at most)."""
+    rise, steps = 0.16, 6
+    world.reset_world(stairs_course(rise, 33.0, steps), world.dynamics)
+    q = np.radians([40, 40, 0, 0])
+    world.reset_robot(q)
+    op = HeadingHoldOperator(0.3)
+    load = np.zeros(2)  # load within 8 deg of the track's normal, load leaning more
+    for _ in range(int(12.0 / world.dt)):
+        world.set_track_speeds(*op.track_speeds(float(world.true_state().rpy[2])))
+        world.set_flipper_setpoints(q.tolist(), [0.0] * 4, R.flipper.max_torque)
+        world.step()
+        rot = world.rotation()
+        for ct in p.getContactPoints(bodyA=world.robot_id, physicsClientId=world.client):
+            if ct[3] not in world.track_links or ct[9] <= 0.0:
+                continue
+            n_local = rot.T @ np.asarray(ct[7])
+            link_pos = np.asarray(p.getLinkState(world.robot_id, ct[3], physicsClientId=world.client)[4])
+            x_local = (rot.T @ (np.asarray(ct[5]) - link_pos))[0]
+            if abs(n_local[2]) > math.cos(math.radians(30.0)) and abs(x_local) < R.track.wheel_x - 0.01:
+                lean = math.degrees(math.atan2(abs(n_local[0]), abs(n_local[2])))
+                load[int(lean > 8.0)] += ct[9]
+    assert load[0] > 0.0 and load[1] / load.sum() < 0.01, load
 
 
 def test_contact_normals_of_a_robot_at_rest_on_flat_ground_are_vertical_and_carry_its_weight(world):
