@@ -332,15 +332,15 @@ def test_belly_push_rule_reads_the_terrain_at_the_belly_and_pushes_that_end_up()
 
 
 def test_belly_push_rule_drives_off_a_block_the_plain_baseline_high_centres_on():
-    # Rough ground, training randomisation, a seed no suite uses (66009): the plain baseline stalls with the rear of its belly on the
-    # last blocks, nose up, tracks in the air; pushing the rear flippers down drives it off.
+    # Rough ground, training randomisation, a seed no suite uses (66033): the plain baseline stalls high-centred on the blocks,
+    # its belly carrying more than half the weight; pushing the flippers under the belly down drives it off.
     from flipperctl.policies.learning.evaluation import make_eval_env
 
     env = make_eval_env("rough", (0.3, 1.0))
     try:
         u = env.unwrapped
-        plain = run_episode(env, BaselineController(u.builder, u.mapping), 66009)
-        pushing = run_episode(env, BaselineController(u.builder, u.mapping, belly_push=True), 66009)
+        plain = run_episode(env, BaselineController(u.builder, u.mapping), 66033)
+        pushing = run_episode(env, BaselineController(u.builder, u.mapping, belly_push=True), 66033)
     finally:
         env.close()
     assert plain["stuck"] and plain["end_obstacle"] == "rough" and plain["end_body_push"]["belly"] > 0.5

@@ -245,7 +245,7 @@ def test_residual_policy_re_exported_over_the_belly_push_baseline(trained, tmp_p
     try:
         u = env.unwrapped
         rule = BaselineController(u.builder, u.mapping, belly_push=True)
-        obs, _ = env.reset(seed=66009)
+        obs, _ = env.reset(seed=66033)
         touched = same = 0
         for _ in range(400):
             np.testing.assert_allclose(push(obs), combine(rule(obs), plain.network(obs), 0.5), atol=1e-6)
