@@ -10,16 +10,7 @@ from flipperctl.sim import validation
 from flipperctl.sim.validation import LAWS, LawResult, format_table, run_laws
 from flipperctl.tools.cli import main
 
-NOSING_DEFECT = (
-    "known defect (docs/track_model.md, 'Limits'): a stair nosing under a main track meets a road wheel's "
-    "curve (the bridge box is 5 mm shy of the wheels), where the engine's normal leans along the track and "
-    "holds the robot while its belts slip; {figure}. traction.flat_belt_normals climbs every approach up to 39 deg"
-)
-# Laws the default simulator fails today, each with the figure measured; strict, so each flips when fixed.
 KNOWN_DEFECTS = {
-    "stairs-30": NOSING_DEFECT.format(figure="0.17 m / 30 deg stairs: 3 of 5 approach distances reach the top (0.88 and 0.71 m of 1.02 m)"),
-    "stairs-33": NOSING_DEFECT.format(figure="0.17 m / 33 deg stairs: 0 of 5 approaches, every one stalls at 0.37 m"),
-    "stairs-steepest": NOSING_DEFECT.format(figure="steepest 0.17 m flight climbed from three approaches: 30 deg against the bound atan(0.95) = 43.5 deg"),
     "tip-pitch-spread": "simulator defect: with the rear flippers loaded (pressed onto the floor behind the robot) the "
     "robot slides at 68 deg on a nose-up slope with belt mu 6 (Coulomb limit 80.5 deg) before it reaches its tipping "
     "angle 79.8 deg; the belt traction at flipper tip contacts does not hold to its friction limit",
