@@ -20,9 +20,11 @@ out.  Every term's weighted value is reported in ``info["reward_terms"]``.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import gymnasium as gym
+
+from ...onboard.schema import Checked, setting
 
 TermFn = Callable[[dict], float]
 
@@ -103,21 +105,19 @@ PRESETS: dict[str, dict[str, float]] = {
 
 
 @dataclass
-class RewardConfig:
-    preset: str = "dense"
-    weights: dict[str, float] = field(default_factory=dict)
-    gamma: float = 0.99  # must be the learning algorithm's gamma for the shaping term
+class RewardConfig(Checked):
+    """A preset and the weights that override its own; checked (onboard.schema) when resolved."""
+
+    preset: str = setting("dense", choices=PRESETS)
+    weights: dict[str, float] = setting(factory=dict, keys=(*TERMS, SHAPING))  # by term name
+    gamma: float = setting(0.99, above=0.0, high=1.0)  # must be the learning algorithm's gamma for the shaping term
 
     def resolved(self) -> dict[str, float]:
-        if self.preset not in PRESETS:
-            raise ValueError(f"reward preset must be one of {', '.join(PRESETS)}; got {self.preset!r}")
+        """The weight of every term that counts (non-zero); ConfigError names a bad field and what is allowed."""
+        self.validate()
         w = dict(PRESETS[self.preset])
         for name, value in self.weights.items():
-            if name not in TERMS and name != SHAPING:
-                raise ValueError(f"unknown reward term {name!r}; allowed: {', '.join(list(TERMS) + [SHAPING])}")
             w[name] = float(value)
-        if not 0.0 < self.gamma <= 1.0:
-            raise ValueError(f"reward gamma must be in (0, 1], got {self.gamma}")
         return {k: v for k, v in w.items() if v != 0.0}
 
 

@@ -123,8 +123,8 @@ class TrainConfig(Checked):
             raise ConfigError("baseline_belly_push", f"is for a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
         try:
             weights = RewardConfig(preset=self.reward, weights=dict(self.reward_weights)).resolved()
-        except ValueError as exc:  # names the bad term and the allowed ones
-            raise ConfigError("reward_weights", str(exc)) from None
+        except ConfigError as exc:  # weights.TERM: the bad term and the allowed ones
+            raise ConfigError("reward_" + exc.field, exc.message) from None
         residual_terms = sorted(set(weights) & set(RESIDUAL_TERMS))
         if residual_terms and self.residual_scale <= 0:
             raise ConfigError("reward_weights", f"terms {residual_terms} need a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from flipperctl.onboard.schema import ConfigError
 from flipperctl.policies.learning.rewards import PRESETS, TERMS, RewardConfig, RewardWrapper, potential
 from flipperctl.sim.env import FlipperEnv
 
@@ -47,10 +48,16 @@ def test_presets_zero_weights_and_bad_names():
     assert RewardConfig(preset="dense", weights={"pitch_roll": 0.0}).resolved().get("pitch_roll") is None
     assert set(RewardConfig(preset="sparse").resolved()) == {"goal", "tipped", "stuck"}
     assert "shaping" in RewardConfig(preset="shaped").resolved()
-    with pytest.raises(ValueError, match="unknown reward term"):
+    with pytest.raises(ConfigError, match="^weights.speediness: unknown key; allowed: goal, tipped, .*, residual_size, shaping$"):
         RewardConfig(preset="custom", weights={"speediness": 1.0}).resolved()
-    with pytest.raises(ValueError, match="preset"):
+    with pytest.raises(ConfigError, match="^preset: must be one of sparse, dense, shaped, custom; got 'fancy'$"):
         RewardConfig(preset="fancy").resolved()
+    with pytest.raises(ConfigError, match=r"^gamma: must be > 0.0, got 0.0$"):
+        RewardConfig(gamma=0.0).resolved()
+    with pytest.raises(ConfigError, match=r"^gamma: must be <= 1.0, got 1.5$"):
+        RewardConfig(gamma=1.5).resolved()
+    assert RewardConfig(preset="shaped", gamma=1.0).resolved()["shaping"] == 10.0
+    assert issubclass(ConfigError, ValueError)
     assert set(TERMS) >= {"goal", "tipped", "stuck", "progress", "pitch_roll", "pitch_roll_rate", "body_collision", "flipper_effort", "flipper_torque", "residual_size"}
 
 

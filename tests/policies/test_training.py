@@ -91,7 +91,7 @@ def test_bad_train_config_is_rejected(tmp_path):
     with pytest.raises(ConfigError, match="learning_rate: unknown field; allowed: algo, env"):
         TrainConfig.load(p)
     p.write_text('algo = "td3"\nreward_weights = { pitch = 0.0 }\n')
-    with pytest.raises(ConfigError, match="reward_weights: unknown reward term 'pitch'"):
+    with pytest.raises(ConfigError, match="reward_weights.pitch: unknown key; allowed: goal, "):
         TrainConfig.load(p)
 
 
