@@ -33,6 +33,10 @@ class UnknownPolicyError(PolicyLoadError):
     """A policy name that is neither a known name nor the path of an exported policy."""
 
 
+class ObservationSizeError(PolicyLoadError):
+    """An exported policy expects another observation size than the environment gives."""
+
+
 def names() -> list[str]:
     """Every policy name the registry knows (a path is accepted besides these)."""
     return [*BASELINES, *SIMPLE, *SHIPPED]
@@ -49,10 +53,13 @@ def resolve(
     """The policy named ``spec`` (see the module docstring) for ``robot``.
 
     ``builder``, ``mapping`` and ``control_hz`` are those of the environment the
-    policy will run in (the simulator's, in evaluation): the baseline and the simple
-    policies are built on them; an exported policy brings its own and is refused if
-    its observation size differs from ``builder``'s.  Left out: the standard layout
-    with a heightmap, the standard action mapping, each policy's own rate.
+    policy will run in (the simulator's, in evaluation).  ``mapping`` applies only to
+    the baselines, and ``control_hz`` only to the baselines and the simple policies
+    (``hold``, ``sweep``): an exported policy brings its own mapping and rate, and both
+    are ignored for it.  ``builder``: the baselines are built on it; an exported policy
+    is only checked against it, refused (:class:`ObservationSizeError`) if its
+    observation size differs.  Left out: the standard layout with a heightmap, the
+    standard action mapping, each policy's own rate.
     """
     name = str(spec)
     if name in BASELINES:
@@ -72,5 +79,5 @@ def resolve(
         raise UnknownPolicyError(f"unknown policy {name!r}: give one of {', '.join(names())} or the path of an exported policy folder")
     policy = load_policy(path, robot)
     if builder is not None and policy.obs_size != builder.size:
-        raise ValueError(f"policy {name} expects {policy.obs_size} observations, the environment gives {builder.size} (blind mismatch?)")
+        raise ObservationSizeError(f"policy {name} expects {policy.obs_size} observations, the environment gives {builder.size} (blind mismatch?)")
     return policy

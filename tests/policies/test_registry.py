@@ -6,9 +6,9 @@ import pytest
 
 from flipperctl.onboard import ActionMapping, HeightmapSpec, ObservationBuilder
 from flipperctl.policies.runtime.baseline import BaselineController
-from flipperctl.policies.runtime.exported import SHIPPED, ExportedPolicy, policy_path
+from flipperctl.policies.runtime.exported import SHIPPED, ExportedPolicy, PolicyLoadError, policy_path
 from flipperctl.policies.runtime.interface import Policy
-from flipperctl.policies.runtime.registry import UnknownPolicyError, names, resolve
+from flipperctl.policies.runtime.registry import ObservationSizeError, UnknownPolicyError, names, resolve
 from flipperctl.policies.runtime.simple import HoldPolicy, SweepPolicy
 from flipperctl.robot import DEFAULT_ROBOT
 
@@ -56,5 +56,6 @@ def test_an_unknown_name_is_refused_naming_it_and_every_valid_name():
 
 def test_an_exported_policy_that_does_not_fit_the_environment_is_refused():
     blind = ObservationBuilder(DEFAULT_ROBOT, None, 5)
-    with pytest.raises(ValueError, match="expects .* observations, the environment gives"):
+    with pytest.raises(ObservationSizeError, match="expects .* observations, the environment gives") as err:
         resolve("shipped-td3", builder=blind)
+    assert isinstance(err.value, PolicyLoadError) and isinstance(err.value, ValueError)  # the command line reports it and exits 2
