@@ -1,7 +1,7 @@
 """Write the EDS files and the bus DBC shipped in hardware/data (run after changing
 an object list or the PDO layout).
 
-    python -m flipperctl.hardware.eds
+    python -m flipperctl.hardware.eds [--out DIR]
 
 The DBC describes the PDOs, heartbeats and EMCYs for the default node ids and units
 in SI (rad, m, N m, rad/s, m/s^2), so that ``cantools decode`` and
@@ -195,16 +195,27 @@ def bus_dbc():
     return Database(messages)
 
 
-def main() -> None:
+DATA_DIR = Path(__file__).resolve().parent / "data"  # hardware/data of the checkout
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m flipperctl.hardware.eds",
+                                 description=f"Write {p.DRIVE_EDS}, {p.IMU_EDS} and {p.BUS_DBC} from the protocol tables.")
+    ap.add_argument("--out", default=str(DATA_DIR), metavar="DIR", help=f"folder to write them to (default: {DATA_DIR})")
+    args = ap.parse_args(argv)
+
     import cantools
 
-    out = Path(__file__).resolve().parent / "data"
-    out.mkdir(exist_ok=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     (out / p.DRIVE_EDS).write_text(drive_eds())
     (out / p.IMU_EDS).write_text(imu_eds())
     cantools.database.dump_file(bus_dbc(), str(out / p.BUS_DBC))
     print(f"wrote {out / p.DRIVE_EDS}, {out / p.IMU_EDS} and {out / p.BUS_DBC}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
