@@ -22,31 +22,35 @@ def _policy_spec(name: str) -> str:
     return name
 
 
-def run_demo(args) -> int:
-    out = Path(args.out)
+def run_demo(out: str | Path = "out/demo", *, seed: int = 1, courses: int = 3, policy: str = "shipped", video: bool = True,
+             sim_only: bool = False) -> int:
+    """Drive ``courses`` mixed courses from ``seed`` with ``policy`` (over the virtual CAN bus,
+    or in the simulator alone with ``sim_only``); the summary, the plot and (with ``video``) the
+    mp4 of the first course go to ``out``."""
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    spec = _policy_spec(args.policy)
-    if args.sim_only:
-        rows = _demo_sim(spec, args, out)
+    spec = _policy_spec(policy)
+    if sim_only:
+        rows = _demo_sim(spec, seed, courses, video, out)
     else:
         from .virtual_demo import demo_over_can
 
-        rows = demo_over_can(spec, args, out)
+        rows = demo_over_can(spec, out, seed=seed, courses=courses, video=video)
     _print_table(rows)
     (out / "summary.json").write_text(json.dumps(rows, indent=1, default=float))
-    print(f"\nwrote {out / 'summary.json'}, {out / 'demo_trace.png'}" + ("" if args.no_video else f", {out / 'demo.mp4'}"))
+    print(f"\nwrote {out / 'summary.json'}, {out / 'demo_trace.png'}" + (f", {out / 'demo.mp4'}" if video else ""))
     return 0
 
 
-def _demo_sim(spec: str, args, out: Path) -> list[dict]:
+def _demo_sim(spec: str, seed: int, courses: int, video: bool, out: Path) -> list[dict]:
     from ..policies.learning.evaluation import drive_once
     from ..policies.learning.plots import plot_episode_trace
 
     rows = []
-    for k in range(args.courses):
+    for k in range(courses):
         t0 = time.time()
-        video = None if (args.no_video or k > 0) else str(out / "demo.mp4")
-        rec = drive_once(spec, "mixed", 0.5, args.seed + k, video)
+        mp4 = str(out / "demo.mp4") if (video and k == 0) else None
+        rec = drive_once(spec, "mixed", 0.5, seed + k, mp4)
         if k == 0:
             plot_episode_trace(rec, out / "demo_trace.png")
         rows.append(
@@ -73,7 +77,7 @@ def _print_table(rows: list[dict]) -> None:
         print("  ".join(_fmt(r[k]).ljust(widths[k]) for k in keys))
 
 
-def _fmt(v) -> str:
+def _fmt(v: object) -> str:
     if isinstance(v, float):
         return f"{v:.2f}"
     return str(v)

@@ -28,17 +28,21 @@ from ..hardware.timing import RateScheduler, TimingStats
 from ..hardware.virtual import VirtualRobot
 from ..hardware.virtual.faults import FaultRelay, FaultSpec
 from .sim_plant import SimPerception, SimPlant
+from ..policies.runtime.interface import Policy
 from ..policies.runtime.registry import resolve
 
 _channels = itertools.count()
 REARM_PATIENCE = 2.0  # s the operator keeps trying to re-arm after a fault cleared
 
 
-def once_after_cycle(k: int, action: Callable[[], object]) -> Callable[..., None]:
+OnCycle = Callable[[FlipperController, SimPlant, VirtualRobot], None]  # run_over_can's hook after every cycle
+
+
+def once_after_cycle(k: int, action: Callable[[], object]) -> OnCycle:
     """An ``on_cycle`` hook for run_over_can: calls ``action()`` once, after the k-th drive-loop cycle."""
     seen = {"n": 0}
 
-    def on_cycle(ctl, plant, vr) -> None:
+    def on_cycle(ctl: FlipperController, plant: SimPlant, vr: VirtualRobot) -> None:
         seen["n"] += 1
         if seen["n"] == k:
             action()
@@ -48,7 +52,7 @@ def once_after_cycle(k: int, action: Callable[[], object]) -> Callable[..., None
 def run_over_can(
     policy_spec: str,
     terrain: str,
-    difficulty,
+    difficulty: float | tuple[float, float],
     seed: int,
     env_config: dict | None = None,
     max_seconds: float = 60.0,
@@ -57,9 +61,9 @@ def run_over_can(
     trace: bool = False,
     hardware_config: HardwareConfig | None = None,
     faults: FaultSpec | None = None,
-    policy_wrapper=None,
+    policy_wrapper: Callable[[Policy], Policy] | None = None,
     realtime: bool = False,
-    on_cycle=None,
+    on_cycle: OnCycle | None = None,
     sniff: bool = False,
     keep_plant: dict | None = None,
     rearm: bool = False,

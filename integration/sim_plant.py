@@ -28,7 +28,7 @@ from ..sim.env import FlipperEnv
 class SimPlant(Plant):
     """pybullet physics as the plant of the virtual robot."""
 
-    def __init__(self, terrain: str = "mixed", difficulty=(0.0, 1.0), seed: int = 0, config: dict | None = None, randomize: bool | None = None) -> None:
+    def __init__(self, terrain: str = "mixed", difficulty: float | tuple[float, float] = (0.0, 1.0), seed: int = 0, config: dict | None = None, randomize: bool | None = None) -> None:
         d = (difficulty, difficulty) if isinstance(difficulty, (int, float)) else tuple(difficulty)
         self.env = FlipperEnv(config=config or {}, terrain=terrain, difficulty=d, randomize=randomize)
         self.seed = seed

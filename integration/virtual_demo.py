@@ -8,19 +8,23 @@ world), so rendering never disturbs the control loop's timing.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pybullet as p
 
+from ..hardware.controller import FlipperController
 from ..hardware.safety import stop_events, stop_message
+from ..hardware.virtual import VirtualRobot
 from ..policies.learning.plots import plot_episode_trace
 from ..sim.recorder import write_mp4
 from .over_can import run_over_can
+from .sim_plant import SimPlant
 
 
-def _recorder(poses: list, every: int):
-    def on_cycle(ctl, plant, vr) -> None:
+def _recorder(poses: list, every: int) -> Callable[[FlipperController, SimPlant, VirtualRobot], None]:
+    def on_cycle(ctl: FlipperController, plant: SimPlant, vr: VirtualRobot) -> None:
         if ctl.cycle_index % every == 0:
             w = plant.world
             pos, orn = p.getBasePositionAndOrientation(w.robot_id, physicsClientId=w.client)
@@ -30,7 +34,7 @@ def _recorder(poses: list, every: int):
     return on_cycle
 
 
-def _replay(plant, poses: list) -> list[np.ndarray]:
+def _replay(plant: SimPlant, poses: list) -> list[np.ndarray]:
     w = plant.world
     frames = []
     for pos, orn, joints in poses:
@@ -41,18 +45,21 @@ def _replay(plant, poses: list) -> list[np.ndarray]:
     return frames
 
 
-def demo_over_can(spec: str, args, out: Path) -> list[dict]:
+def demo_over_can(spec: str, out: Path, *, seed: int = 1, courses: int = 3, video: bool = True) -> list[dict]:
+    """``courses`` mixed courses from ``seed`` over the virtual CAN bus in real time, one summary
+    row each; the first course's CAN log, telemetry, plot and (with ``video``) mp4 go to ``out``."""
     rows = []
-    for k in range(args.courses):
-        seed = args.seed + k
+    first_seed = seed
+    for k in range(courses):
+        seed = first_seed + k
         poses: list = []
         keep = {}
         t0 = time.time()
         rec = run_over_can(
             spec, "mixed", (0.3, 0.7), seed, realtime=True, trace=True, can_log=out / f"course_{k}.blf" if k == 0 else None,
             telemetry=out / f"course_{k}_telemetry.csv" if k == 0 else None,
-            on_cycle=_recorder(poses, every=10) if (k == 0 and not args.no_video) else None,
-            keep_plant=keep if (k == 0 and not args.no_video) else None,
+            on_cycle=_recorder(poses, every=10) if (k == 0 and video) else None,
+            keep_plant=keep if (k == 0 and video) else None,
         )
         if k == 0:
             plot_episode_trace(rec, out / "demo_trace.png", title=f"{rec['terrain']} over CAN ({spec}, seed {seed}): "

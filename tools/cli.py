@@ -31,7 +31,7 @@ def _add_demo(sub) -> None:
 def _demo(args) -> int:
     from ..integration.demo import run_demo
 
-    return run_demo(args)
+    return run_demo(args.out, seed=args.seed, courses=args.courses, policy=args.policy, video=not args.no_video, sim_only=args.sim_only)
 
 
 def _add_train(sub) -> None:
