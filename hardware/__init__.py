@@ -26,13 +26,12 @@ from .controller import FlipperController, Lifecycle
 from .deploy import deploy
 from .errors import ArmingError, BringUpError, BusError, HardwareConfigError, HardwareError, LifecycleError
 from .perception import FlatPerception, NoPerception, PerceptionSource
-from .policy import ConstantPolicy, HoldPolicy, Policy, SweepPolicy
 from .safety import SafetyEvent, SafetyState, SafetySupervisor
 from .virtual import NumpyPlant, Plant, PlantCommand, VirtualRobot
 
 __all__ = [
-    "ArmingError", "BringUpError", "BusConfig", "BusError", "ConstantPolicy", "FlatPerception", "FlipperController",
-    "HardwareConfig", "HardwareConfigError", "HardwareError", "HoldPolicy", "Lifecycle", "LifecycleError", "NoPerception",
-    "NodeConfig", "NumpyPlant", "PerceptionSource", "Plant", "PlantCommand", "Policy", "SafetyConfig", "SafetyEvent",
-    "SafetyState", "SafetySupervisor", "SweepPolicy", "TimingConfig", "UnitsConfig", "VirtualRobot", "deploy",
+    "ArmingError", "BringUpError", "BusConfig", "BusError", "FlatPerception", "FlipperController",
+    "HardwareConfig", "HardwareConfigError", "HardwareError", "Lifecycle", "LifecycleError", "NoPerception",
+    "NodeConfig", "NumpyPlant", "PerceptionSource", "Plant", "PlantCommand", "SafetyConfig", "SafetyEvent",
+    "SafetyState", "SafetySupervisor", "TimingConfig", "UnitsConfig", "VirtualRobot", "deploy",
 ]

@@ -27,7 +27,8 @@ TARGETS = {"jitter_p99_ms": 0.5, "latency_p99_ms": 2.0, "load_worst_case": 0.25}
 
 def run_once(duration: float = 60.0, rt_priority: int = 0, channel: str | None = None, log: str | None = None) -> dict[str, Any]:
     """One benchmark run; returns the figures (and the whole deploy report under "report")."""
-    from . import HardwareConfig, SweepPolicy, deploy
+    from ..policies.runtime.simple import SweepPolicy
+    from . import HardwareConfig, deploy
     from .timing import set_realtime_priority
 
     fifo = set_realtime_priority(rt_priority) if rt_priority else False

@@ -68,7 +68,9 @@ from .devices import Device, DriveSample, Imu, Drive
 from .errors import BringUpError, BusError, HardwareConfigError, LifecycleError
 from .network import ControllerNetwork, CycleSync
 from .perception import FlatPerception, NoPerception, PerceptionSource
-from .policy import HoldPolicy, Policy, PolicyRunner, ProcessPolicyRunner, make_policy_runner
+from ..policies.runtime.interface import Policy
+from ..policies.runtime.simple import HoldPolicy
+from .policy import PolicyRunner, ProcessPolicyRunner, make_policy_runner
 from .safety import STOPPED, SafetyState, SafetySupervisor
 from .telemetry import TelemetryWriter
 from .timing import RateScheduler, TimingStats

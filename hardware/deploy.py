@@ -16,7 +16,7 @@ from typing import Any
 from .config import HardwareConfig
 from .controller import FlipperController
 from .perception import PerceptionSource
-from .policy import Policy
+from ..policies.runtime.interface import Policy
 from .safety import stop_events
 from .virtual.plant import Plant
 from .virtual.robot import VirtualRobot

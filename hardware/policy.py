@@ -1,8 +1,9 @@
 """Where the policy runs beside the control cycle: a thread, a process of its own, or in place.
 
-The policy interface (:class:`Policy`) and the simple policies (hold, constant,
-sweep) live in ``flipperctl.policies.runtime`` (numpy only) and are re-exported
-here; an exported policy comes from ``flipperctl.policies.runtime.registry``.
+The policy interface (``Policy``, flipperctl.policies.runtime.interface) and the
+simple policies (hold, constant, sweep: flipperctl.policies.runtime.simple) live in
+``flipperctl.policies.runtime`` (numpy only); an exported policy comes from
+``flipperctl.policies.runtime.registry``.
 """
 
 from __future__ import annotations
@@ -16,10 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from ..policies.runtime.interface import Policy, PolicyWrapper
-from ..policies.runtime.simple import ConstantPolicy, HoldPolicy, SweepPolicy
+from ..policies.runtime.interface import Policy
 
-__all__ = ["ConstantPolicy", "HoldPolicy", "Policy", "PolicyRunner", "PolicyWrapper", "ProcessPolicyRunner", "SweepPolicy", "make_policy_runner"]
+__all__ = ["PolicyRunner", "ProcessPolicyRunner", "make_policy_runner"]
 
 logger = logging.getLogger(__name__)
 

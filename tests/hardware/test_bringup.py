@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from flipperctl.hardware import ConstantPolicy, HoldPolicy, Lifecycle, LifecycleError, SafetyState
+from flipperctl.hardware import Lifecycle, LifecycleError, SafetyState
 from flipperctl.hardware import protocol as p
 from flipperctl.hardware.errors import BringUpError
 from flipperctl.onboard.action import ActionMapping
+from flipperctl.policies.runtime.simple import ConstantPolicy, HoldPolicy
 from flipperctl.robot import DEFAULT_ROBOT, FLIPPER_NAMES, TRACK_NAMES
 
 

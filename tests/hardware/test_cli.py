@@ -78,7 +78,7 @@ def test_virtual_robot_command_starts_and_stops(bus_config):
 
 
 def test_policy_argument():
-    from flipperctl.hardware import HoldPolicy, SweepPolicy
+    from flipperctl.policies.runtime.simple import HoldPolicy, SweepPolicy
 
     assert isinstance(hc.load_policy_arg("hold"), HoldPolicy)
     assert isinstance(hc.load_policy_arg("sweep"), SweepPolicy)

@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 from hw_helpers import wait_for
 
-from flipperctl.hardware import ConstantPolicy, HoldPolicy, SafetyState
+from flipperctl.hardware import SafetyState
 from flipperctl.hardware import protocol as p
 from flipperctl.hardware.errors import BusError
+from flipperctl.policies.runtime.simple import ConstantPolicy, HoldPolicy
 from flipperctl.robot import FLIPPER_NAMES, TRACK_NAMES
 
 DRIVES = (*FLIPPER_NAMES, *TRACK_NAMES)

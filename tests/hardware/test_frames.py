@@ -10,8 +10,9 @@ import can
 import numpy as np
 import pytest
 
-from flipperctl.hardware import ConstantPolicy, SafetyState
+from flipperctl.hardware import SafetyState
 from flipperctl.hardware import protocol as p
+from flipperctl.policies.runtime.simple import ConstantPolicy
 
 
 def _armed(make_controller, policy):

@@ -8,8 +8,8 @@ from collections import Counter
 import can
 import pytest
 
-from flipperctl.hardware import SweepPolicy
 from flipperctl.hardware.telemetry import read_telemetry
+from flipperctl.policies.runtime.simple import SweepPolicy
 
 CONTROLLER_IDS = lambda cob: cob == 0x000 or cob == 0x080 or 0x200 <= cob < 0x280 or 0x600 <= cob < 0x680 or cob == 0x700 + 100  # noqa: E731
 

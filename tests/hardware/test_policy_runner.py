@@ -5,8 +5,9 @@ import pytest
 
 from flipperctl.hardware.config import TimingConfig
 from flipperctl.hardware.errors import HardwareConfigError
-from flipperctl.hardware.policy import ConstantPolicy, make_policy_runner
+from flipperctl.hardware.policy import make_policy_runner
 from flipperctl.hardware.virtual.faults import SlowPolicy
+from flipperctl.policies.runtime.simple import ConstantPolicy
 
 ACTION = [0.1, -0.2, 0.3, -0.4, 1.0]
 OBS = np.zeros(12, dtype=np.float32)

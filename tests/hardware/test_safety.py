@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 from hw_helpers import wait_for
 
-from flipperctl.hardware import ArmingError, ConstantPolicy, HoldPolicy, Policy, SafetyState
+from flipperctl.hardware import ArmingError, SafetyState
 from flipperctl.hardware import protocol as p
 from flipperctl.hardware.safety import SafetySupervisor
 from flipperctl.onboard.action import ActionMapping
+from flipperctl.policies.runtime.interface import Policy
+from flipperctl.policies.runtime.simple import ConstantPolicy, HoldPolicy
 from flipperctl.robot import DEFAULT_ROBOT
 
 F = DEFAULT_ROBOT.flipper
