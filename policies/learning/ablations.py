@@ -57,7 +57,8 @@ def _evaluate(run: Path, suite: str, episodes: int, policy: str | None = None) -
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="python -m flipperctl.policies.learning.ablations", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--algo", default="td3", choices=["td3", "a2c"])
     ap.add_argument("--config", default="td3_ensemble", help="training config (default: td3_ensemble, the td3_ensemble members' config)")
     ap.add_argument("--timesteps", type=int, default=60_000, help="budget per run (default: 60000)")

@@ -27,7 +27,8 @@ TITLE = "## Policies against the baseline"
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="python -m flipperctl.policies.learning.report", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policy", action="append", default=[], metavar="NAME=SPEC", help="a policy to evaluate (repeatable); the baseline is always included")
     ap.add_argument("--suites", nargs="+", default=["nominal", "hard", "shifted"])
     ap.add_argument("--workers", type=int, default=1)

@@ -53,7 +53,8 @@ def member_record(folder: Path, steps: int) -> tuple[dict, list]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="python -m flipperctl.policies.learning.ship_ensemble", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--name", required=True, help="folder name under policies/shipped/")
     ap.add_argument("--member", action="append", required=True, metavar="FOLDER@STEPS", help="an exported policy and the checkpoint it was exported at (repeat)")
     ap.add_argument("--evals", default=None, help="folder of evaluation results (NAME_SUITE.json) to ship with it")

@@ -82,7 +82,8 @@ def suite_results(folder: Path, name: str) -> dict[str, Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="python -m flipperctl.policies.learning.shipping", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", required=True)
     ap.add_argument("--name", required=True, help="folder name under policies/shipped/")
     ap.add_argument("--checkpoint", default="best", help="best, final, or a step count (default: best)")
