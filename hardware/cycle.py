@@ -25,7 +25,7 @@ class CycleSample:
 
     started: float  # time.perf_counter() at the start of the cycle (before the SYNC)
     monotonic: float  # time.monotonic() once the TPDOs were in (or their wait timed out)
-    drives: dict[str, DriveSample]  # by drive name (immutable: the next read makes new ones)
+    drives: dict[str, DriveSample]  # by drive name (each drive's sample object, updated in place by the next read)
     reading: SensorReading  # the drives and the IMU in the estimator's units
     emcy: list[tuple[str, int, str]]  # (node, error code, description) received since the last cycle
 

@@ -34,11 +34,9 @@ logger = logging.getLogger(__name__)
 TpdoCallback = Callable[[int, float], None]  # (COB-ID, timestamp of the frame)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass
 class DriveSample:
-    """The last plausible TPDO values of a drive, in SI units.  Immutable: each
-    :meth:`Drive.read` that sees a newer TPDO makes a new one, so a sample kept
-    from one cycle keeps that cycle's values."""
+    """The last plausible TPDO values of a drive, in SI units."""
 
     statusword: int = 0
     state: str = p.UNKNOWN
@@ -293,15 +291,11 @@ class Drive(CanopenDevice):
         struct per PDO, built from canopen's map: cheap on the TPDO-to-RPDO path)."""
         s = self.sample
         sw, state, pos, tq, t = self._latest1
+        if t > s.time:
+            s.statusword, s.state, s.position, s.torque, s.time = sw, state, pos, tq, t
         vel, code, t2 = self._latest2
-        new1, new2 = t > s.time, t2 > s.velocity_time
-        if new1 or new2:
-            if not new1:
-                sw, state, pos, tq, t = s.statusword, s.state, s.position, s.torque, s.time
-            if not new2:
-                vel, code, t2 = s.velocity, s.error_code, s.velocity_time
-            s = self.sample = DriveSample(statusword=sw, state=state, position=pos, velocity=vel, torque=tq, time=t,
-                                          velocity_time=t2, error_code=code)
+        if t2 > s.velocity_time:
+            s.velocity, s.error_code, s.velocity_time = vel, code, t2
         return s
 
     # -- cycle: write -----------------------------------------------------------

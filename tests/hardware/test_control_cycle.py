@@ -61,22 +61,6 @@ def test_read_sends_one_sync_and_returns_the_robot_its_tpdos_show(robot, make_co
     assert sample.emcy == []
 
 
-def test_a_sample_kept_from_one_cycle_keeps_its_values_when_the_next_is_read(robot, make_controller):
-    ctl = make_controller(HoldPolicy())
-    ctl.configure()
-    robot.reset_plant(np.array([0.3, -0.2, 0.1, -0.4]))
-    first = ctl.read()
-    kept = {n: dataclasses.astuple(s) for n, s in first.drives.items()}
-    robot.reset_plant(np.array([-0.1, 0.4, -0.3, 0.2]))
-    second = ctl.read()
-    assert np.allclose(second.reading.flipper_position, [-0.1, 0.4, -0.3, 0.2], atol=1e-3)
-    assert second.drives["front_left"].time > first.drives["front_left"].time
-    assert {n: dataclasses.astuple(s) for n, s in first.drives.items()} == kept
-    assert np.allclose([first.drives[n].position for n in FLIPPER_NAMES], [0.3, -0.2, 0.1, -0.4], atol=1e-3)
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        first.drives["front_left"].position = 0.0  # type: ignore[misc]
-
-
 def test_read_collects_the_emcys_and_leaves_the_decision_to_update(robot, make_controller):
     ctl = _armed(make_controller, HoldPolicy())
     robot.drive("rear_right").inject_fault(p.EMCY_OVERCURRENT, "test")
