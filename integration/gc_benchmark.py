@@ -6,7 +6,7 @@ controller's heap freeze (timing.freeze_gc), and whether the run survives it.
 Each run drives the shipped TD3 over the virtual CAN bus on flat ground for 1 s (100 cycles,
 lockstep) and forces a full collection (gc.collect) after the 10th cycle. ``--ballast`` objects
 are kept alive before the controller is configured, standing in for a long-lived process's heap
-(a pytest session, a notebook). The pause is the timing report's gc_pause_max_ms. A full
+(a pytest run, a notebook). The pause is the timing report's gc_pause_max_ms. A full
 collection stops every thread of the process: the cycle, the controller's heartbeat thread and,
 here, the virtual robot; with the heap frozen at configure it scans only what the loop allocated.
 """
