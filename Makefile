@@ -10,11 +10,11 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test test-all bench clean-venv
 
+# The editable finder prints an informational notice on every install; it concerns no file here.
 $(STAMP): setup.cfg pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet torch==2.13.0
-	# The editable finder prints an informational notice on every install; it concerns no file here.
 	PYTHONWARNINGS="ignore:Editable installation" $(PY) -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
