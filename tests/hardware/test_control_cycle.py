@@ -7,6 +7,7 @@ own (conftest's ``bus_config``); a sniffer on that channel sees what each stage 
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import can
 import numpy as np
@@ -23,11 +24,14 @@ DRIVES = (*FLIPPER_NAMES, *TRACK_NAMES)
 RPDO_IDS = {base + n for base in p.RPDO_BASE for n in range(1, 128)}
 
 
-def _drain(bus: can.BusABC) -> list[can.Message]:
-    """Every frame the sniffer holds now (a short wait lets the last ones in)."""
+def _drain(bus: can.BusABC, seconds: float = 0.1) -> list[can.Message]:
+    """Every frame the sniffer receives within ``seconds`` (the nodes' heartbeats never
+    leave the bus quiet for long, so the wait is bounded by time, not by a silence)."""
     frames = []
-    while (m := bus.recv(timeout=0.02)) is not None:
-        frames.append(m)
+    deadline = time.monotonic() + seconds
+    while (left := deadline - time.monotonic()) > 0:
+        if (m := bus.recv(timeout=left)) is not None:
+            frames.append(m)
     return frames
 
 
