@@ -304,9 +304,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_export(sub)
     _add_bench(sub)
     _add_validate_sim(sub)
-    from .hardware_commands import register
+    # Each tools/*_commands.py module adds its own subcommands through register(sub).
+    import importlib
+    import pkgutil
 
-    register(sub)
+    for module in sorted(m.name for m in pkgutil.iter_modules([str(Path(__file__).parent)])):
+        if module.endswith("_commands"):
+            importlib.import_module(f"{__package__}.{module}").register(sub)
     return parser
 
 
