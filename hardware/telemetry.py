@@ -1,7 +1,9 @@
-"""Telemetry file: one record per cycle of states and commands, CSV or JSON Lines by suffix.
+"""Telemetry file: one record per cycle of states and commands; the format follows the suffix.
 
-Records are flat dicts of numbers and short strings (arrays are expanded as
-``name_0``, ``name_1`` ...); CSV columns are fixed by the first record.
+- ``.mcap``: Foxglove's schemas, one message per topic per cycle (IMU, joint states, set-points,
+  estimate, frames, safety events), opens in Foxglove (hardware/mcap_telemetry.py);
+- ``.csv`` / ``.jsonl``: flat dicts of numbers and short strings (arrays are expanded as
+  ``name_0``, ``name_1`` ...); CSV columns are fixed by the first record.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-SUFFIXES = (".csv", ".jsonl", ".json")
+SUFFIXES = (".mcap", ".csv", ".jsonl", ".json")
 
 
 def flatten(record: dict[str, Any]) -> dict[str, Any]:
@@ -37,12 +39,22 @@ class TelemetryWriter:
         if suffix not in SUFFIXES:
             raise ValueError(f"telemetry file {self.path}: suffix must be one of {', '.join(SUFFIXES)}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.records = 0
+        self.mcap: Any = None
+        if suffix == ".mcap":
+            from .mcap_telemetry import McapTelemetryWriter  # the foxglove SDK only when asked for
+
+            self.mcap = McapTelemetryWriter(self.path)
+            return
         self._csv = suffix == ".csv"
         self._file: TextIO = open(self.path, "w", newline="", buffering=1 << 16)
         self._writer: csv.DictWriter | None = None
-        self.records = 0
 
     def write(self, record: dict[str, Any]) -> None:
+        if self.mcap is not None:
+            self.mcap.write(record)
+            self.records += 1
+            return
         flat = flatten(record)
         if self._csv:
             if self._writer is None:
@@ -55,13 +67,18 @@ class TelemetryWriter:
         self.records += 1
 
     def close(self) -> None:
-        if not self._file.closed:
+        if self.mcap is not None:
+            self.mcap.close()
+        elif not self._file.closed:
             self._file.close()
 
 
 def read_telemetry(path: str | Path) -> list[dict[str, Any]]:
-    """Read a telemetry file back (CSV values as floats where they parse)."""
+    """Read a CSV or JSON Lines telemetry file back (CSV values as floats where they parse);
+    an MCAP file reads with onboard.mcap_channels.read_mcap."""
     path = Path(path)
+    if path.suffix.lower() == ".mcap":
+        raise ValueError(f"{path}: an MCAP file; read it with flipperctl.onboard.mcap_channels.read_mcap or open it in Foxglove")
     with open(path, newline="") as f:
         if path.suffix.lower() == ".csv":
             rows = []
