@@ -35,6 +35,7 @@ import math
 
 import numpy as np
 import pybullet as p
+from numba import njit, types
 
 
 @dataclass
@@ -74,7 +75,12 @@ class TrackTraction:
         self.params = params or TractionParams()
         self.set_params(self.params)
         self.track_speed = [0.0, 0.0]  # belt speed, left and right (m/s)
-        self._prev: dict[int, list[tuple[float, float, float, float, float]]] | None = None
+        # Bristle state of last step's contacts (rows: link, point in the robot frame, stretch along, across).
+        self._prev = _NO_BRISTLES
+        self._row_of_link = np.full(max(self.links) + 1, -1, dtype=np.int64)
+        self._row_of_link[self.links] = np.arange(len(self.links))
+        self._side_of_row = np.array([self.link_side[li] for li in self.links], dtype=np.int64)
+        self._speed = np.zeros(2)
         self.match_radius = 0.03  # m, a contact that moved less than this on its link is the same contact
         # The latest per-step diagnostics (used by odometry, rewards and tests).
         self.last_contact_count = 0
@@ -94,7 +100,7 @@ class TrackTraction:
 
     def reset(self) -> None:
         self.track_speed[:] = [0.0, 0.0]
-        self._prev = None
+        self._prev = _NO_BRISTLES
         self.last_contact_count = 0
         self.last_belt_slip[:] = 0.0
 
@@ -105,110 +111,136 @@ class TrackTraction:
     def apply(self) -> int:
         """Compute and apply the belt forces for the coming physics step.
 
-        Returns the number of belt contacts that received a force.  This runs
-        once per physics step for ~10-20 contacts: plain float arithmetic is
-        several times faster than numpy at that size.
+        Returns the number of belt contacts that received a force.  The engine
+        is queried once for the contacts and once for the belt links' states;
+        the per-contact arithmetic runs compiled (_belt_forces).
         """
         c = self.client
         rid = self.robot_id
         side_of = self.link_side
-        contacts = [
-            ct for ct in p.getContactPoints(bodyA=rid, physicsClientId=c) if ct[9] > 0.0 and ct[3] in side_of
-        ]
+        contacts = [ct for ct in p.getContactPoints(bodyA=rid, physicsClientId=c) if ct[9] > 0.0 and ct[3] in side_of]
         n = len(contacts)
         self.last_contact_count = n
         if n == 0:
-            self._prev = None
+            self._prev = _NO_BRISTLES
             self.last_belt_slip[:] = 0.0
             return 0
 
         _, base_orn = p.getBasePositionAndOrientation(rid, physicsClientId=c)
-        m = p.getMatrixFromQuaternion(base_orn)
-        y0, y1, y2 = m[1], m[4], m[7]  # base y axis (the axles) in world
-        x0, x1, x2 = m[0], m[3], m[6]
-        z0, z1, z2 = m[2], m[5], m[8]
-        states = dict(zip(self.links, p.getLinkStates(rid, self.links, computeLinkVelocity=1, physicsClientId=c)))
-
-        total_n = 0.0
-        for ct in contacts:
-            total_n += ct[9]
-        k_all, d_all, dt = self._stiffness / total_n, self._damping / total_n, self.dt
+        axes = np.array(p.getMatrixFromQuaternion(base_orn))
+        states = p.getLinkStates(rid, self.links, computeLinkVelocity=1, physicsClientId=c)
+        link_states = np.array([(*s[0], *s[6], *s[7]) for s in states])
+        data = np.array([(ct[3], *ct[5], *ct[7], ct[9]) for ct in contacts])
+        forces = np.empty((n, 3))
+        bristles = np.empty((n, 6))
         mu_long, mu_lat = self._mu
-        speed = self.track_speed
-        prev = self._prev or {}
-        match_r2 = self.match_radius * self.match_radius
-        new_prev: dict[int, list[tuple[float, float, float, float, float]]] = {}
-        slip_sum = [0.0, 0.0]
-        n_sum = [0.0, 0.0]
-        sqrt = math.sqrt
+        _belt_forces(
+            data, self._row_of_link, self._side_of_row, link_states, axes, self._speed_array(), self._stiffness, self._damping,
+            self.dt, mu_long, mu_lat, self._prev, self.match_radius * self.match_radius, forces, bristles, self.last_belt_slip, 2.0,
+        )
+        self._prev = bristles
         apply_force, wf = p.applyExternalForce, p.WORLD_FRAME
-
-        for ct in contacts:
-            li = ct[3]
-            px, py, pz = ct[5]
-            bx, by, bz = ct[7]
-            nx, ny, nz = -bx, -by, -bz  # normalOnB points from the ground into the robot
-            normal = ct[9]
-            st = states[li]
-            cx, cy, cz = st[0]
-            vx, vy, vz = st[6]
-            wx, wy, wz = st[7]
-            rx, ry, rz = px - cx, py - cy, pz - cz
-            # Velocity of the robot's material at the contact.
-            vx += wy * rz - wz * ry
-            vy += wz * rx - wx * rz
-            vz += wx * ry - wy * rx
-            # Belt tangent t = y x n_out; lateral l = y - n_out (n_out . y).
-            tx, ty, tz = y1 * nz - y2 * ny, y2 * nx - y0 * nz, y0 * ny - y1 * nx
-            tn = sqrt(tx * tx + ty * ty + tz * tz)
-            side = side_of[li]
-            if tn > 0.2:
-                tx, ty, tz = tx / tn, ty / tn, tz / tn
-                belt = speed[side]
-            else:  # contact on the side face of a belt: no belt drive
-                belt = 0.0
-            ndy = nx * y0 + ny * y1 + nz * y2
-            lx, ly, lz = y0 - nx * ndy, y1 - ny * ndy, y2 - nz * ndy
-            ln = sqrt(lx * lx + ly * ly + lz * lz) or 1e-9
-            lx, ly, lz = lx / ln, ly / ln, lz / ln
-            s_long = vx * tx + vy * ty + vz * tz + belt
-            s_lat = vx * lx + vy * ly + vz * lz
-
-            # Bristle carried over from the same contact last step (same link,
-            # within match_radius in a frame moving with the robot).
-            qx, qy, qz = rx * x0 + ry * x1 + rz * x2, rx * y0 + ry * y1 + rz * y2, rx * z0 + ry * z1 + rz * z2
-            z_long, z_lat = s_long * dt, s_lat * dt
-            best = match_r2
-            for ox, oy, oz, ol, ot in prev.get(li, ()):
-                d2 = (qx - ox) ** 2 + (qy - oy) ** 2 + (qz - oz) ** 2
-                if d2 < best:
-                    best, zl, zt = d2, ol, ot
-            if best < match_r2:
-                z_long += zl
-                z_lat += zt
-            k, d = k_all * normal, d_all * normal
-            f_long = -(k * z_long + d * s_long)
-            f_lat = -(k * z_lat + d * s_lat)
-            ratio = sqrt((f_long / (mu_long * normal)) ** 2 + (f_lat / (mu_lat * normal)) ** 2)
-            if ratio > 1.0:
-                # Sliding: the force sits on the friction ellipse and the bristle
-                # stretches no further than that force allows.
-                f_long /= ratio
-                f_lat /= ratio
-                z_long = -(f_long + d * s_long) / k
-                z_lat = -(f_lat + d * s_lat) / k
-            new_prev.setdefault(li, []).append((qx, qy, qz, z_long, z_lat))
-            apply_force(
-                rid,
-                li,
-                (f_long * tx + f_lat * lx, f_long * ty + f_lat * ly, f_long * tz + f_lat * lz),
-                (px, py, pz),
-                wf,
-                physicsClientId=c,
-            )
-            slip_sum[side] += normal * s_long
-            n_sum[side] += normal
-        self._prev = new_prev
-        for k_side in (0, 1):
-            self.last_belt_slip[k_side] = slip_sum[k_side] / n_sum[k_side] if n_sum[k_side] > 0 else 0.0
+        for ct, f in zip(contacts, forces.tolist()):
+            apply_force(rid, ct[3], f, ct[5], wf, physicsClientId=c)
         return n
+
+    def _speed_array(self) -> np.ndarray:
+        self._speed[0], self._speed[1] = self.track_speed
+        return self._speed
+
+
+_NO_BRISTLES = np.empty((0, 6))
+
+# The C library's pow, which Python's ``x ** 2`` calls: it is not always x * x to the last
+# bit, and the compiled model reproduces the Python one (and every recorded episode) exactly.
+# The exponent reaches the kernel as an argument so that the compiler cannot fold the call.
+_c_pow = types.ExternalFunction("pow", types.float64(types.float64, types.float64))
+
+
+@njit(cache=True)
+def _belt_forces(data, row_of_link, side_of_row, link_states, axes, speed, stiffness, damping, dt, mu_long, mu_lat,
+                 prev, match_r2, forces, bristles, belt_slip, two):  # pragma: no cover - compiled
+    """Belt forces at each contact (module docstring), into ``forces``; the bristle state
+    (link, contact point in the robot frame, stretch along and across) into ``bristles``;
+    the normal-weighted belt slip per side into ``belt_slip``.
+
+    ``data`` rows: link, contact point (world), normal on the ground (into the robot), normal force.
+    ``link_states`` rows (indexed by ``row_of_link``): the link's centre, linear and angular velocity.
+    """
+    x0, y0, z0 = axes[0], axes[1], axes[2]
+    x1, y1, z1 = axes[3], axes[4], axes[5]
+    x2, y2, z2 = axes[6], axes[7], axes[8]
+    n = data.shape[0]
+    total_n = 0.0
+    for i in range(n):
+        total_n += data[i, 7]
+    k_all, d_all = stiffness / total_n, damping / total_n
+    slip_sum = np.zeros(2)
+    n_sum = np.zeros(2)
+    for i in range(n):
+        li = int(data[i, 0])
+        px, py, pz = data[i, 1], data[i, 2], data[i, 3]
+        nx, ny, nz = -data[i, 4], -data[i, 5], -data[i, 6]  # normalOnB points from the ground into the robot
+        normal = data[i, 7]
+        row = row_of_link[li]
+        cx, cy, cz = link_states[row, 0], link_states[row, 1], link_states[row, 2]
+        vx, vy, vz = link_states[row, 3], link_states[row, 4], link_states[row, 5]
+        wx, wy, wz = link_states[row, 6], link_states[row, 7], link_states[row, 8]
+        rx, ry, rz = px - cx, py - cy, pz - cz
+        # Velocity of the robot's material at the contact.
+        vx += wy * rz - wz * ry
+        vy += wz * rx - wx * rz
+        vz += wx * ry - wy * rx
+        # Belt tangent t = y x n_out; lateral l = y - n_out (n_out . y).
+        tx, ty, tz = y1 * nz - y2 * ny, y2 * nx - y0 * nz, y0 * ny - y1 * nx
+        tn = math.sqrt(tx * tx + ty * ty + tz * tz)
+        side = side_of_row[row]
+        if tn > 0.2:
+            tx, ty, tz = tx / tn, ty / tn, tz / tn
+            belt = speed[side]
+        else:  # contact on the side face of a belt: no belt drive
+            belt = 0.0
+        ndy = nx * y0 + ny * y1 + nz * y2
+        lx, ly, lz = y0 - nx * ndy, y1 - ny * ndy, y2 - nz * ndy
+        ln = math.sqrt(lx * lx + ly * ly + lz * lz)
+        if ln == 0.0:
+            ln = 1e-9
+        lx, ly, lz = lx / ln, ly / ln, lz / ln
+        s_long = vx * tx + vy * ty + vz * tz + belt
+        s_lat = vx * lx + vy * ly + vz * lz
+
+        # Bristle carried over from the same contact last step (same link,
+        # within match_radius in a frame moving with the robot).
+        qx, qy, qz = rx * x0 + ry * x1 + rz * x2, rx * y0 + ry * y1 + rz * y2, rx * z0 + ry * z1 + rz * z2
+        z_long, z_lat = s_long * dt, s_lat * dt
+        best = match_r2
+        zl = zt = 0.0
+        for j in range(prev.shape[0]):
+            if prev[j, 0] != li:
+                continue
+            d2 = _c_pow(qx - prev[j, 1], two) + _c_pow(qy - prev[j, 2], two) + _c_pow(qz - prev[j, 3], two)
+            if d2 < best:
+                best, zl, zt = d2, prev[j, 4], prev[j, 5]
+        if best < match_r2:
+            z_long += zl
+            z_lat += zt
+        k, d = k_all * normal, d_all * normal
+        f_long = -(k * z_long + d * s_long)
+        f_lat = -(k * z_lat + d * s_lat)
+        ratio = math.sqrt(_c_pow(f_long / (mu_long * normal), two) + _c_pow(f_lat / (mu_lat * normal), two))
+        if ratio > 1.0:
+            # Sliding: the force sits on the friction ellipse and the bristle
+            # stretches no further than that force allows.
+            f_long /= ratio
+            f_lat /= ratio
+            z_long = -(f_long + d * s_long) / k
+            z_lat = -(f_lat + d * s_lat) / k
+        bristles[i, 0], bristles[i, 1], bristles[i, 2], bristles[i, 3] = li, qx, qy, qz
+        bristles[i, 4], bristles[i, 5] = z_long, z_lat
+        forces[i, 0] = f_long * tx + f_lat * lx
+        forces[i, 1] = f_long * ty + f_lat * ly
+        forces[i, 2] = f_long * tz + f_lat * lz
+        slip_sum[side] += normal * s_long
+        n_sum[side] += normal
+    for k_side in range(2):
+        belt_slip[k_side] = slip_sum[k_side] / n_sum[k_side] if n_sum[k_side] > 0 else 0.0
