@@ -91,6 +91,9 @@ def _add_eval(sub) -> None:
     p.add_argument("--markdown", default=None, help="write a markdown table to this file")
     p.add_argument("--plots", default=None, help="folder for plots (success by terrain and difficulty, episode traces)")
     p.add_argument("--video", default=None, help="comma-separated episode indices to record as mp4 into --plots (or ./)")
+    p.add_argument("--mcap", default=None, metavar="DIR", help="write episodes as MCAP files for Foxglove into DIR (episode_INDEX.mcap: "
+                   "course, pose, IMU, joints, set-points, estimate; re-run from their seeds as videos are; docs/deploy.md)")
+    p.add_argument("--mcap-episodes", default="all", metavar="WHICH", help="with --mcap: all, failures, first, or comma-separated episode indices (default: all)")
     p.add_argument("--workers", type=int, default=1, help="processes to run episodes in (default: 1)")
     p.set_defaults(func=_eval)
 

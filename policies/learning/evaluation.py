@@ -364,6 +364,11 @@ def main_eval(args) -> int:
     if plots:
         plots.mkdir(parents=True, exist_ok=True)
     result = evaluate(args.policy, suite, args.episodes, args.seed, args.workers, video, plots or Path("."))
+    if getattr(args, "mcap", None):  # one file per chosen episode, re-run and recorded (episode_mcap)
+        from .episode_mcap import parse_episodes, write_episode_mcaps
+
+        for res in write_episode_mcaps(args.policy, suite, parse_episodes(args.mcap_episodes, result["episodes"]), args.mcap):
+            print(f"wrote {res['path']}" + ("" if res["matches_record"] is not False else " (the re-run differs from the evaluated episode)"))
     table = markdown_table(result)
     print(table)
     if args.json_out:
