@@ -94,14 +94,24 @@ def _add_eval(sub) -> None:
     p.add_argument("--mcap", default=None, metavar="DIR", help="write episodes as MCAP files for Foxglove into DIR (episode_INDEX.mcap: "
                    "course, pose, IMU, joints, set-points, estimate; re-run from their seeds as videos are; docs/deploy.md)")
     p.add_argument("--mcap-episodes", default="all", metavar="WHICH", help="with --mcap: all, failures, first, or comma-separated episode indices (default: all)")
-    p.add_argument("--workers", type=int, default=1, help="processes to run episodes in (default: 1)")
+    p.add_argument("--workers", type=int, default=1, help="processes to run episodes in (default: 1); with --ray: the chunks "
+                   "each entry is split into (default: the cluster's CPUs) and, with --ray local, its CPUs")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="spread the episodes over Ray tasks, with the same records as a local run (pip install '.[scale]'): "
+                        "'local' starts Ray on this machine on loopback only; ray://HOST:10001 or HOST:6379 joins a cluster "
+                        "(`ray start --head`; docs/scale_out.md)")
     p.set_defaults(func=_eval)
 
 
 def _eval(args) -> int:
     from ..policies.learning.evaluation import main_eval
 
-    return main_eval(args)
+    if not args.ray:
+        return main_eval(args)
+    from ..policies.learning.ray_cluster import LOCAL, episodes_on
+
+    with episodes_on(args.ray, num_cpus=args.workers if args.ray == LOCAL and args.workers > 1 else None):
+        return main_eval(args)
 
 
 def _add_export(sub) -> None:

@@ -3,9 +3,12 @@ evaluation on held-out seeds, reward-term logging, a wall-clock limit and the st
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from collections import defaultdict
+from collections.abc import Callable, Iterator
+from contextvars import ContextVar
 from pathlib import Path
 
 import gymnasium as gym
@@ -59,9 +62,25 @@ def sb3_policy_fn(model, vec_normalize=None):
     return act
 
 
+# Who hears each held-out evaluation of a run started inside evaluation_listener() (a tuning trial
+# reports it to Optuna's pruner); the listener returning False stops the run at that evaluation.
+_evaluation_listener: ContextVar[Callable[[dict], bool] | None] = ContextVar("evaluation_listener", default=None)
+
+
+@contextlib.contextmanager
+def evaluation_listener(listener: Callable[[dict], bool]) -> Iterator[None]:
+    """Training runs started inside hand each held-out evaluation record to ``listener``; False stops the run there."""
+    token = _evaluation_listener.set(listener)
+    try:
+        yield
+    finally:
+        _evaluation_listener.reset(token)
+
+
 class HeldOutEvalCallback(BaseCallback):
     """Every ``every`` steps: ``episodes`` deterministic episodes on seeds
-    ``seed .. seed + episodes - 1`` (never used in training); logs success rate."""
+    ``seed .. seed + episodes - 1`` (never used in training); logs success rate.
+    Each record goes to the evaluation_listener() active when the callback is made."""
 
     def __init__(self, env_id: str, env_kwargs: dict, every: int, episodes: int, seed: int, path: Path, residual_scale: float = 0.0, residual_gate: str | None = None,
                  belly_push: bool = False) -> None:
@@ -78,6 +97,7 @@ class HeldOutEvalCallback(BaseCallback):
         self.records: list[dict] = json.loads(self.path.read_text()) if self.path.exists() else []
         self._env = None
         self._next = None
+        self.listener = _evaluation_listener.get()
 
     def _on_training_start(self) -> None:
         import flipperctl.sim  # noqa: F401
@@ -88,7 +108,9 @@ class HeldOutEvalCallback(BaseCallback):
     def _on_step(self) -> bool:
         if self.num_timesteps >= self._next:
             self._next += self.every
-            self.evaluate()
+            rec = self.evaluate()
+            if self.listener is not None and self.listener(rec) is False:
+                return False  # SB3 ends learn() cleanly: the run saves its model and closes its envs
         return True
 
     def evaluate(self) -> dict:
@@ -120,7 +142,9 @@ class HeldOutEvalCallback(BaseCallback):
 
     def _on_training_end(self) -> None:
         if not self.records or self.records[-1]["timesteps"] < self.num_timesteps:
-            self.evaluate()
+            rec = self.evaluate()
+            if self.listener is not None:
+                self.listener(rec)
         if self._env is not None:
             self._env.close()
 

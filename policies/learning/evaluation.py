@@ -212,6 +212,11 @@ def run_episodes(policy_spec: str, suite: dict, episodes_by_entry: dict[str, lis
     unknown = sorted(set(episodes_by_entry) - set(entries))
     if unknown:
         raise ValueError(f"suite {suite['name']!r} has no entry {', '.join(map(repr, unknown))}")
+    from .ray_cluster import cluster_cpus, episode_cluster
+
+    cluster = episode_cluster()  # set by ray_cluster.episodes_on (`flipper eval --ray ADDRESS`)
+    if cluster is not None and workers <= 1:
+        workers = cluster_cpus(cluster)
     jobs = []
     for name, seeds in episodes_by_entry.items():
         # Split entries into chunks so that workers share the load.
@@ -220,7 +225,10 @@ def run_episodes(policy_spec: str, suite: dict, episodes_by_entry: dict[str, lis
             part = seeds[j : j + chunk]
             jobs.append((policy_spec, entries[name], part, str(video_dir), {i for i, _ in part} & video))
     records: list[dict] = []
-    if workers > 1:
+    if cluster is not None:
+        for recs in _run_on_ray(cluster, jobs):
+            records.extend(recs)
+    elif workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
             for recs in pool.map(_run_entry, jobs):
                 records.extend(recs)
@@ -229,6 +237,15 @@ def run_episodes(policy_spec: str, suite: dict, episodes_by_entry: dict[str, lis
             records.extend(_run_entry(j))
     records.sort(key=lambda r: r["episode"])
     return records
+
+
+def _run_on_ray(ray, jobs: list[tuple]) -> list[list[dict]]:
+    """Each chunk of episodes as one Ray task (one CPU), by the code a local worker runs: every episode
+    is seeded by its own seed, so the records are those of a local run. What ships to a task is its
+    chunk (policy name or path, the suite entry as plain data, seeds); videos are written on the node that ran them."""
+    from .ray_cluster import run_tasks
+
+    return run_tasks(ray, _run_entry, jobs)
 
 
 def _stats(recs: list[dict]) -> dict:
