@@ -9,8 +9,7 @@ open, every warning the hardware layer logs (the reasons for stops, EMCYs, bus e
 Two things come from outside the cycle record:
 
 - the CAN frames: a CAN log named with :func:`include_can_log` before the controller opens the
-  telemetry file is read back when both are closed, one /can message per frame at the frame's
-  own time (the log is finished before the telemetry file closes: FlipperController._close);
+  telemetry file is read back when both are closed onto /can, each frame at its own time (the log is finished before the telemetry file closes: FlipperController._close);
 - the pose and the scene: :func:`recording` returns the writer of a file being written, so a
   caller that knows the robot's pose (the simulator) can add it.  Without one, world -> base_link
   is the IMU's roll and pitch at the origin, so the 3D panel still shows the robot's attitude.
@@ -18,9 +17,12 @@ Two things come from outside the cycle record:
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,7 +30,7 @@ from typing import Any
 from ..onboard.mcap_channels import McapRecorder, quat_from_rpy
 from ..robot import FLIPPER_NAMES, TRACK_NAMES
 
-__all__ = ["McapTelemetryWriter", "include_can_log", "recording"]
+__all__ = ["McapTelemetryWriter", "can_log_for", "include_can_log", "recording"]
 
 _DRIVES = (*FLIPPER_NAMES, *TRACK_NAMES)
 
@@ -54,6 +56,25 @@ def include_can_log(telemetry: str | Path, can_log: str | Path | None = None, *,
     to the caller (see :func:`recording`)."""
     with _lock:
         _pending[_key(telemetry)] = _Extras(Path(can_log) if can_log is not None else None, imu_pose)
+
+
+@contextlib.contextmanager
+def can_log_for(telemetry: str | Path | None, can_log: str | Path | None) -> Iterator[Path | None]:
+    """The CAN log a run should write so that an MCAP ``telemetry`` holds its frames: ``can_log``
+    itself, or, without one, a scratch log removed after the run.  Other telemetry formats (or
+    none) leave ``can_log`` as it is.  Use around the run: ``with can_log_for(tel, log) as log: ...``"""
+    if telemetry is None or Path(telemetry).suffix.lower() != ".mcap":
+        yield Path(can_log) if can_log is not None else None
+        return
+    with contextlib.ExitStack() as stack:
+        if can_log is None:
+            can_log = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="flipper_frames_"))) / "frames.blf"
+        include_can_log(telemetry, can_log)
+        try:
+            yield Path(can_log)
+        finally:
+            with _lock:
+                _pending.pop(_key(telemetry), None)  # unused if the run never opened the file
 
 
 def recording(path: str | Path) -> "McapTelemetryWriter | None":
@@ -89,6 +110,7 @@ class McapTelemetryWriter:
                                      compression=compression)
         self.records = 0
         self._t0: float | None = None  # wall-clock time of the controller's t = 0
+        self.first_time: float | None = None  # wall-clock time of the first record
         self._safety: str | None = None
         self._drive_states: list[str] | None = None
         self._scene_sent = False
@@ -110,14 +132,14 @@ class McapTelemetryWriter:
         if not self._scene_sent:  # the robot model, once; a caller may add the course
             r.scene(t)
             self._scene_sent = True
+            self.first_time = t
         gyro, accel, rpy = record["gyro"], record["accel"], record["rpy"]
         r.imu(t, gyro, accel, rpy)
-        r.joints(t, record["q"], record["dq"], record["tau"], record.get("track_position"), record.get("track_velocity"))
+        attitude = ((0.0, 0.0, 0.0), quat_from_rpy(float(rpy[0]), float(rpy[1]), 0.0)) if self.extras.imu_pose else None
+        r.joints(t, record["q"], record["dq"], record["tau"], record.get("track_position"), record.get("track_velocity"), attitude)
         r.command(t, record["q_setpoint"], record["q_target"], record["torque_limit"], record.get("track_command"),
                   record.get("action"), bool(record.get("policy_step", False)))
         r.estimate(t, record["roll_estimate"], record["pitch_estimate"], record.get("forward_speed_estimate"))
-        if self.extras.imu_pose:
-            r.pose(t, (0.0, 0.0, 0.0), quat_from_rpy(float(rpy[0]), float(rpy[1]), 0.0))
         safety = record.get("safety")
         if safety != self._safety:
             if self._safety is not None:
@@ -142,13 +164,11 @@ class McapTelemetryWriter:
         if not path.exists():
             self.recorder.log(time.time(), "warning", f"CAN log {path} not found: no /can frames", name="telemetry")
             return
-        for m in can.LogReader(str(path)):
-            self.recorder.can_frame(m.timestamp, m.arbitration_id, bytes(m.data), rx=m.is_rx, extended=m.is_extended_id,
-                                    remote=m.is_remote_frame, error=m.is_error_frame, dlc=m.dlc)
+        self.recorder.can_frames(can.LogReader(str(path)))
 
     @property
     def can_frames(self) -> int:
-        return self.recorder.counts["/can"]
+        return self.recorder.frames
 
     def close(self) -> None:
         if self.recorder.closed:

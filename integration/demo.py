@@ -3,8 +3,9 @@
 Drives the shipped policy over mixed courses and prints a summary table,
 writes a plot of pitch, roll and flipper angles and an mp4.  By default the
 policy runs through the hardware layer over the embedded virtual CAN bus, on
-the simulator-backed virtual robot; ``--sim-only`` drives the simulator
-directly.
+the simulator-backed virtual robot, and the first course's telemetry is an MCAP
+file that opens in Foxglove (or CSV); ``--sim-only`` drives the simulator
+directly (its first course as MCAP too).
 """
 
 from __future__ import annotations
@@ -23,26 +24,29 @@ def _policy_spec(name: str) -> str:
 
 
 def run_demo(out: str | Path = "out/demo", *, seed: int = 1, courses: int = 3, policy: str = "shipped", video: bool = True,
-             sim_only: bool = False) -> int:
+             sim_only: bool = False, telemetry: str = "mcap") -> int:
     """Drive ``courses`` mixed courses from ``seed`` with ``policy`` (over the virtual CAN bus,
-    or in the simulator alone with ``sim_only``); the summary, the plot and (with ``video``) the
-    mp4 of the first course go to ``out``."""
+    or in the simulator alone with ``sim_only``); the summary, the plot, the telemetry
+    (``telemetry``: mcap or csv) and (with ``video``) the mp4 of the first course go to ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     spec = _policy_spec(policy)
     if sim_only:
-        rows = _demo_sim(spec, seed, courses, video, out)
+        rows = _demo_sim(spec, seed, courses, video, out, telemetry)
+        tel = out / "course_0.mcap" if telemetry == "mcap" else None
     else:
         from .virtual_demo import demo_over_can
 
-        rows = demo_over_can(spec, out, seed=seed, courses=courses, video=video)
+        rows = demo_over_can(spec, out, seed=seed, courses=courses, video=video, telemetry=telemetry)
+        tel = out / f"course_0_telemetry.{telemetry}"
     _print_table(rows)
     (out / "summary.json").write_text(json.dumps(rows, indent=1, default=float))
-    print(f"\nwrote {out / 'summary.json'}, {out / 'demo_trace.png'}" + (f", {out / 'demo.mp4'}" if video else ""))
+    print(f"\nwrote {out / 'summary.json'}, {out / 'demo_trace.png'}" + (f", {out / 'demo.mp4'}" if video else "")
+          + (f", {tel}" if tel is not None and tel.exists() else ""))
     return 0
 
 
-def _demo_sim(spec: str, seed: int, courses: int, video: bool, out: Path) -> list[dict]:
+def _demo_sim(spec: str, seed: int, courses: int, video: bool, out: Path, telemetry: str = "mcap") -> list[dict]:
     from ..policies.learning.evaluation import drive_once
     from ..policies.learning.plots import plot_episode_trace
 
@@ -53,6 +57,8 @@ def _demo_sim(spec: str, seed: int, courses: int, video: bool, out: Path) -> lis
         rec = drive_once(spec, "mixed", 0.5, seed + k, mp4)
         if k == 0:
             plot_episode_trace(rec, out / "demo_trace.png")
+            if telemetry == "mcap":
+                _episode_mcap(spec, 0.5, seed + k, out / "course_0.mcap", rec)
         rows.append(
             {
                 "course": rec["terrain"],
@@ -65,6 +71,18 @@ def _demo_sim(spec: str, seed: int, courses: int, video: bool, out: Path) -> lis
             }
         )
     return rows
+
+
+def _episode_mcap(spec: str, difficulty: float, seed: int, path: Path, rec: dict) -> None:
+    """The simulator-only course as MCAP, re-run from its seed (policies.learning.episode_mcap)."""
+    from ..policies.learning.episode_mcap import record_episode
+    from ..policies.learning.evaluation import make_eval_env, resolve_policy
+
+    env = make_eval_env("mixed", (difficulty, difficulty))
+    try:
+        record_episode(env, resolve_policy(spec, env), seed, path, rec, {"policy": spec})
+    finally:
+        env.close()
 
 
 def _print_table(rows: list[dict]) -> None:

@@ -9,7 +9,8 @@ stamped with the time it is given (the control cycle's time, in seconds)::
                       torque limit, track speeds, the action
     /estimate         flipperctl.Estimate (JSON): the state estimator's roll, pitch (and speed)
     /safety           foxglove.Log: safety state changes, replaced actions, drive state changes
-    /can              flipperctl.CanFrame (JSON): every frame on the bus
+    /can              flipperctl.CanFrames (JSON): every frame on the bus, one message per
+                      FRAME_WINDOW of frames (a message per frame would triple the file)
     /course           foxglove.SceneUpdate: the course (boxes, frame ``world``) and the robot
                       (body, tracks and flippers, in its own frames)
     /tf               foxglove.FrameTransforms: world -> base_link, base_link -> each flipper
@@ -58,18 +59,21 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "description": "state estimator output: roll, pitch (rad), forward speed (m/s) where recorded",
         "properties": {"roll": {"type": "number"}, "pitch": {"type": "number"}, "forward_speed": {"type": ["number", "null"]}},
     },
-    "flipperctl.CanFrame": {
-        "title": "flipperctl.CanFrame", "type": "object",
-        "description": "one CAN frame: arbitration id, payload as hex, rx false for frames this node sent",
-        "properties": {"id": {"type": "integer"}, "data": {"type": "string"}, "dlc": {"type": "integer"}, "rx": {"type": "boolean"},
-                       "extended": {"type": "boolean"}, "remote": {"type": "boolean"}, "error": {"type": "boolean"}},
+    "flipperctl.CanFrames": {
+        "title": "flipperctl.CanFrames", "type": "object",
+        "description": "the CAN frames of one time window (FRAME_WINDOW): t, s after the message's log time; "
+                       "arbitration id; payload as hex; rx false for frames this node sent",
+        "properties": {"frames": {"type": "array", "items": {"type": "object", "properties": {
+            "t": {"type": "number"}, "id": {"type": "integer"}, "data": {"type": "string"}, "rx": {"type": "boolean"},
+            "extended": {"type": "boolean"}, "remote": {"type": "boolean"}, "error": {"type": "boolean"}}}}},
     },
 }
 TOPICS = {"/imu": "flipperctl.Imu", "/joint_states": "foxglove.JointStates", "/flipper_command": "flipperctl.FlipperCommand",
-          "/estimate": "flipperctl.Estimate", "/safety": "foxglove.Log", "/can": "flipperctl.CanFrame",
+          "/estimate": "flipperctl.Estimate", "/safety": "foxglove.Log", "/can": "flipperctl.CanFrames",
           "/course": "foxglove.SceneUpdate", "/tf": "foxglove.FrameTransforms"}
 
 LEVELS = ("debug", "info", "warning", "error", "fatal")
+FRAME_WINDOW = 0.01  # s of CAN frames per /can message: one control cycle
 
 
 def _ns(t: float) -> int:
@@ -141,6 +145,7 @@ class McapRecorder:
         if metadata:
             self._writer.write_metadata("recording", {str(k): str(v) for k, v in metadata.items()})
         self.counts: dict[str, int] = {topic: 0 for topic in TOPICS}
+        self.frames = 0  # CAN frames on /can
         self._flipper_frames = [self._flipper_frame(n) for n in FLIPPER_NAMES]
         self.closed = False
 
@@ -167,7 +172,10 @@ class McapRecorder:
                                    "orientation_rpy": {"roll": o[0], "pitch": o[1], "yaw": o[2]}})
 
     def joints(self, t: float, flipper_position: Sequence[float], flipper_velocity: Sequence[float], flipper_effort: Sequence[float] | None,
-               track_position: Sequence[float] | None = None, track_velocity: Sequence[float] | None = None) -> None:
+               track_position: Sequence[float] | None = None, track_velocity: Sequence[float] | None = None,
+               base_pose: tuple[Sequence[float], Sequence[float]] | None = None) -> None:
+        """/joint_states, and on /tf the flipper frames at these angles (with ``base_pose``,
+        (position, (x, y, z, w)), world -> base_link in the same message)."""
         m = self._m
         eff = flipper_effort if flipper_effort is not None else [None] * 4
         joints = [m.JointState(name=n, position=float(q), velocity=float(dq), effort=None if e is None else float(e))
@@ -176,7 +184,7 @@ class McapRecorder:
             joints += [m.JointState(name=f"{n}_track", position=float(x), velocity=float(v)) for n, x, v in zip(TRACK_NAMES, track_position, track_velocity)]
         self._joints.log(m.JointStates(timestamp=self._stamp(t), joints=joints), log_time=_ns(t))
         self.counts["/joint_states"] += 1
-        self.flipper_transforms(t, flipper_position)
+        self.flipper_transforms(t, flipper_position, base_pose)
 
     def command(self, t: float, setpoint: Sequence[float], target: Sequence[float], torque_limit: float,
                 track_command: Sequence[float] | None = None, action: Sequence[float] | None = None, policy_step: bool = False) -> None:
@@ -196,16 +204,38 @@ class McapRecorder:
         self._log.log(m.Log(timestamp=self._stamp(t), level=lv, message=message, name=name), log_time=_ns(t))
         self.counts["/safety"] += 1
 
-    def can_frame(self, t: float, arbitration_id: int, data: bytes, *, rx: bool = True, extended: bool = False,
-                  remote: bool = False, error: bool = False, dlc: int | None = None) -> None:
-        self._put_json("/can", t, {"id": int(arbitration_id), "data": bytes(data).hex(), "dlc": len(data) if dlc is None else int(dlc),
-                                   "rx": bool(rx), "extended": bool(extended), "remote": bool(remote), "error": bool(error)})
+    def can_frames(self, frames: Iterable[Any]) -> int:
+        """python-can Messages (their ``timestamp`` in s, on the clock of the other topics) onto
+        /can, one message per FRAME_WINDOW; returns how many frames were written."""
+        n, batch, start = 0, [], None
 
-    def flipper_transforms(self, t: float, flipper_position: Sequence[float]) -> None:
+        def flush() -> None:
+            if batch:
+                self._put_json("/can", start, {"frames": batch})
+
+        for m in frames:
+            t = float(m.timestamp)
+            if start is None or t >= start + FRAME_WINDOW or t < start:
+                flush()
+                batch, start = [], t
+            f = {"t": round(t - start, 6), "id": int(m.arbitration_id), "data": bytes(m.data).hex(), "rx": bool(m.is_rx)}
+            if m.is_extended_id:
+                f["extended"] = True
+            if m.is_remote_frame:
+                f["remote"] = True
+            if m.is_error_frame:
+                f["error"] = True
+            batch.append(f)
+            n += 1
+        flush()
+        self.frames += n
+        return n
+
+    def flipper_transforms(self, t: float, flipper_position: Sequence[float], base_pose: tuple[Sequence[float], Sequence[float]] | None = None) -> None:
         """base_link -> each flipper's frame at the measured angle (about the joint's -y axis)."""
         m = self._m
         stamp = self._stamp(t)
-        tfs = []
+        tfs = [self._base_transform(stamp, *base_pose)] if base_pose is not None else []
         for (frame, pivot, yaw_q), q in zip(self._flipper_frames, flipper_position):
             q = float(q) if math.isfinite(float(q)) else 0.0
             x, y, z, w = quat_multiply(yaw_q, (0.0, -math.sin(q / 2), 0.0, math.cos(q / 2)))
@@ -214,14 +244,16 @@ class McapRecorder:
         self._tf.log(m.FrameTransforms(transforms=tfs), log_time=_ns(t))
         self.counts["/tf"] += 1
 
-    def pose(self, t: float, position: Sequence[float], orientation: Sequence[float]) -> None:
-        """world -> base_link: ``position`` (m) and ``orientation`` as an (x, y, z, w) quaternion."""
+    def _base_transform(self, stamp: Any, position: Sequence[float], orientation: Sequence[float]) -> Any:
         m = self._m
         x, y, z, w = (float(v) for v in orientation)
-        tf = m.FrameTransform(timestamp=self._stamp(t), parent_frame_id=WORLD, child_frame_id=BASE,
-                              translation=m.Vector3(x=float(position[0]), y=float(position[1]), z=float(position[2])),
-                              rotation=m.Quaternion(x=x, y=y, z=z, w=w))
-        self._tf.log(m.FrameTransforms(transforms=[tf]), log_time=_ns(t))
+        return m.FrameTransform(timestamp=stamp, parent_frame_id=WORLD, child_frame_id=BASE,
+                                translation=m.Vector3(x=float(position[0]), y=float(position[1]), z=float(position[2])),
+                                rotation=m.Quaternion(x=x, y=y, z=z, w=w))
+
+    def pose(self, t: float, position: Sequence[float], orientation: Sequence[float]) -> None:
+        """world -> base_link: ``position`` (m) and ``orientation`` as an (x, y, z, w) quaternion."""
+        self._tf.log(self._m.FrameTransforms(transforms=[self._base_transform(self._stamp(t), position, orientation)]), log_time=_ns(t))
         self.counts["/tf"] += 1
 
     def scene(self, t: float, boxes: Iterable[tuple[Sequence[float], Sequence[float], float]] = (), *, robot: bool = True) -> None:

@@ -25,13 +25,16 @@ def _add_demo(sub) -> None:
     p.add_argument("--policy", default="shipped", help="'shipped' (the shipped TD3 policy), 'baseline', or an exported policy folder")
     p.add_argument("--no-video", action="store_true", help="skip the mp4 (rendering is the slowest part)")
     p.add_argument("--sim-only", action="store_true", help="drive the simulator directly instead of through the virtual CAN bus")
+    p.add_argument("--telemetry", choices=("mcap", "csv"), default="mcap",
+                   help="the first course's telemetry: mcap (opens in Foxglove: docs/deploy.md) or csv (default: mcap)")
     p.set_defaults(func=_demo)
 
 
 def _demo(args) -> int:
     from ..integration.demo import run_demo
 
-    return run_demo(args.out, seed=args.seed, courses=args.courses, policy=args.policy, video=not args.no_video, sim_only=args.sim_only)
+    return run_demo(args.out, seed=args.seed, courses=args.courses, policy=args.policy, video=not args.no_video, sim_only=args.sim_only,
+                    telemetry=args.telemetry)
 
 
 def _add_train(sub) -> None:

@@ -72,7 +72,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     d.add_argument("--log", type=Path, metavar="FILE",
                    help="record every CAN frame sent and received; the format follows the suffix: .blf, .asc, .log (candump), "
                         ".csv, .trc, .mf4 (python-can writers; readable by can_logconvert and cantools)")
-    d.add_argument("--telemetry", type=Path, metavar="FILE", help="one record per cycle of states and commands: .csv or .jsonl")
+    d.add_argument("--telemetry", type=Path, metavar="FILE",
+                   help="one record per cycle of states and commands: .mcap (Foxglove's schemas, with every CAN frame; "
+                        "docs/deploy.md), .csv or .jsonl")
     d.add_argument("--json", type=Path, metavar="OUT", help="write the run report (timing, bus, safety events) as JSON")
     vr = d.add_mutually_exclusive_group()
     vr.add_argument("--virtual-robot", dest="virtual_robot", action="store_true", default=None,
@@ -149,6 +151,7 @@ def _stop_on_signals(stop: threading.Event) -> Callable[[], None]:
 def deploy_main(args: argparse.Namespace) -> int:
     from ..hardware.deploy import deploy
     from ..hardware.errors import HardwareError
+    from ..hardware.mcap_telemetry import can_log_for
     from ..hardware.timing import set_realtime_priority
 
     _logging(args.verbose)
@@ -178,8 +181,10 @@ def deploy_main(args: argparse.Namespace) -> int:
         duration = args.duration if args.duration is not None else 90.0
         _watch_episode(plant, stop)
     try:
-        report = deploy(config, policy, duration=duration, speed=speed, can_log=args.log, telemetry=args.telemetry,
-                        virtual_robot=virtual, robot_mode=args.robot_mode, stop=stop, plant=plant, perception=perception)
+        with can_log_for(args.telemetry, args.log) as can_log:  # an MCAP file takes its frames from the CAN log
+            report = deploy(config, policy, duration=duration, speed=speed, can_log=can_log, telemetry=args.telemetry,
+                            virtual_robot=virtual, robot_mode=args.robot_mode, stop=stop, plant=plant, perception=perception)
+        report["can_log"] = str(args.log) if args.log else None
     except HardwareError as exc:
         print(f"flipper deploy: {exc}", file=sys.stderr)
         return 2

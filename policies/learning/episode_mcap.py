@@ -79,13 +79,13 @@ def _record_step(rec: McapRecorder, env: Any, t: float, action: np.ndarray, info
     reading = getattr(u, "_reading", None)  # the noisy sensor reading the estimator saw this step
     if reading is not None:
         rec.imu(t, reading.gyro, reading.accel, reading.orientation_rpy)
-    rec.joints(t, st.flipper_position, st.flipper_velocity, st.flipper_torque, st.track_position, st.track_velocity)
+    rec.joints(t, st.flipper_position, st.flipper_velocity, st.flipper_torque, st.track_position, st.track_velocity,
+               base_pose=(world.base_frame_position(), st.orientation))
     targets = u.trajectory.target
     rec.command(t, targets, targets, float(info.get("torque_limit", u.robot.flipper.max_torque)),
                 None, action, policy_step)
     est = u.estimate
     rec.estimate(t, est.roll, est.pitch, est.forward_speed)
-    rec.pose(t, world.base_frame_position(), st.orientation)
 
 
 def parse_episodes(spec: str, records: Sequence[dict]) -> list[dict]:

@@ -42,7 +42,7 @@ def test_deploy_loop_writes_mcap_with_foxglove_schemas_and_every_frame(robot, ma
     assert schemas["/tf"] == ("foxglove.FrameTransforms", "protobuf")
     assert schemas["/course"] == ("foxglove.SceneUpdate", "protobuf")
     for topic, name in (("/imu", "flipperctl.Imu"), ("/flipper_command", "flipperctl.FlipperCommand"),
-                        ("/estimate", "flipperctl.Estimate"), ("/can", "flipperctl.CanFrame")):
+                        ("/estimate", "flipperctl.Estimate"), ("/can", "flipperctl.CanFrames")):
         assert schemas[topic] == (name, "jsonschema")
 
     msgs = read_mcap(path)
@@ -51,14 +51,18 @@ def test_deploy_loop_writes_mcap_with_foxglove_schemas_and_every_frame(robot, ma
     assert cycles >= 60 + 1  # run() plus the bring-up and shut-down cycles
     for topic in ("/joint_states", "/flipper_command", "/estimate"):
         assert count[topic] == cycles, topic  # one message per cycle on every per-cycle topic
-    assert count["/tf"] == 2 * cycles  # the flipper frames and the IMU attitude, each cycle
+    assert count["/tf"] == cycles  # the flipper frames and the IMU attitude, one message each cycle
+    tf = next(m for topic, _, _, m in msgs if topic == "/tf")
+    assert [x.child_frame_id for x in tf.transforms] == ["base_link"] + [f"{n}_flipper" for n in FLIPPER_NAMES]
 
     # The CAN frames are those of the log, at the frames' own times.
     logged = list(can.LogReader(str(log)))
-    assert count["/can"] == len(logged) == ctl.report()["can_log_frames"] > 60 * 15
-    frames = [m for topic, _, _, m in msgs if topic == "/can"]
-    assert Counter((f["id"], f["data"]) for f in frames) == Counter((m.arbitration_id, bytes(m.data).hex()) for m in logged)
-    assert {f["id"] for f in frames if not f["rx"]} >= {0x080, 0x201}  # SYNC and RPDOs, sent by the controller
+    frames = [(t / 1e9 + f["t"], f) for topic, _, t, m in msgs if topic == "/can" for f in m["frames"]]
+    assert len(frames) == len(logged) == ctl.report()["can_log_frames"] > 60 * 15
+    assert Counter((f["id"], f["data"]) for _, f in frames) == Counter((m.arbitration_id, bytes(m.data).hex()) for m in logged)
+    assert sorted(t for t, _ in frames) == pytest.approx(sorted(m.timestamp for m in logged), abs=2e-6)  # each at its own time
+    assert {f["id"] for _, f in frames if not f["rx"]} >= {0x080, 0x201}  # SYNC and RPDOs, sent by the controller
+    assert count["/can"] < len(logged) / 5  # one message per FRAME_WINDOW, not per frame
 
     # Per-cycle values round-trip; the flippers are named; records and frames share one clock.
     js = [m for topic, _, _, m in msgs if topic == "/joint_states"]
@@ -67,7 +71,7 @@ def test_deploy_loop_writes_mcap_with_foxglove_schemas_and_every_frame(robot, ma
     assert len(cmd[-1]["setpoint"]) == 4 and cmd[-1]["torque_limit"] > 0
     assert sum(c["policy_step"] for c in cmd) == ctl.policy_steps
     times = {topic: [t for tp, _, t, _ in msgs if tp == topic] for topic in ("/imu", "/can")}
-    assert abs(times["/imu"][0] - times["/can"][0]) < 30e9 and times["/imu"][-1] <= times["/can"][-1] + 1e9
+    assert times["/can"][0] < times["/imu"][0] < times["/imu"][-1] < times["/can"][-1]  # bring-up frames before, shut-down after
     assert all(b > a for a, b in zip(times["/imu"], times["/imu"][1:]))
 
     # Safety: the state changes of the run (disarmed -> armed -> disarmed) are on /safety.
@@ -108,3 +112,17 @@ def test_writer_without_can_log_has_no_frames_and_csv_jsonl_still_work(tmp_path)
     assert json.loads((tmp_path / "t.jsonl").read_text().splitlines()[0])["q_0"] == 0.1
     with pytest.raises(ValueError, match="suffix"):
         TelemetryWriter(tmp_path / "t.txt")
+
+
+def test_flipper_deploy_telemetry_mcap_holds_every_frame_without_a_log_option(tmp_path, bus_config):
+    from flipperctl.tools.hardware_commands import main
+
+    _, channel = bus_config
+    path, report = tmp_path / "x.mcap", tmp_path / "report.json"
+    assert main(["deploy", "--policy", "hold", "--channel", channel, "--duration", "0.5", "--telemetry", str(path), "--json", str(report)]) == 0
+    rep = json.loads(report.read_text())
+    count = Counter(topic for topic, *_ in read_mcap(path))
+    assert rep["can_log"] is None  # no log asked for: the frames went through a scratch log into the MCAP file
+    frames = sum(len(m["frames"]) for topic, _, _, m in read_mcap(path) if topic == "/can")
+    assert frames >= rep["can_log_frames"] > 0  # the report counts up to the end of the run, the log to clean-up
+    assert count["/imu"] >= rep["timing"]["cycles"] >= 40

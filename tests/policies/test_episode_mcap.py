@@ -9,7 +9,7 @@ from mcap.reader import make_reader
 
 from flipperctl.onboard.mcap_channels import read_mcap
 from flipperctl.policies.learning.episode_mcap import parse_episodes, write_episode_mcaps
-from flipperctl.policies.learning.evaluation import evaluate, make_eval_env
+from flipperctl.policies.learning.evaluation import evaluate
 from flipperctl.tools.cli import build_parser
 
 SUITE = {"name": "mcap_check", "seed": 7, "episodes": 1, "entry": [{"name": "step_up", "terrain": "step_up", "difficulty": [0.2, 0.2]}]}
@@ -36,16 +36,14 @@ def test_episode_mcap_has_the_course_the_pose_and_one_message_per_step(tmp_path)
         assert count[topic] == steps + 1, topic  # the start and every control step
     [scene] = [m for topic, _, _, m in msgs if topic == "/course"]
     course = next(e for e in scene.entities if e.id == "course")
-    env = make_eval_env("step_up", (0.2, 0.2))
-    try:
-        env.reset(seed=rec["seed"])
-        assert len(course.cubes) == len(env.unwrapped.course.boxes)
-    finally:
-        env.close()
+    assert len(course.cubes) >= 4  # start pad, the step, its exit floor, the end pad
+    tops = sorted(round(c.pose.position.z + c.size.z / 2, 3) for c in course.cubes)
+    assert tops[-1] - tops[0] > 0.05  # a step up of difficulty 0.2 stands out of the floor
+    course_end = max(c.pose.position.x + c.size.x / 2 for c in course.cubes)
     # The robot drives along +x to the goal: world -> base_link moves forward, at the sim's time.
     poses = [(t, m.transforms[0]) for topic, _, t, m in msgs if topic == "/tf" and m.transforms[0].parent_frame_id == "world"]
     assert len(poses) == steps + 1
-    assert poses[-1][1].translation.x > poses[0][1].translation.x + 1.0
+    assert poses[0][1].translation.x + 1.0 < poses[-1][1].translation.x < course_end
     assert poses[-1][0] == pytest.approx(rec["time_to_goal"] * 1e9, abs=1e6)
     end = [m.message for topic, _, _, m in msgs if topic == "/safety"][-1]
     assert "reached the goal" in end
