@@ -334,3 +334,54 @@ def read_mcap(path: str | Path) -> list[tuple[str, str, int, Any]]:
         reader = make_reader(f, decoder_factories=[_Decoders()])
         return [(channel.topic, schema.name if schema else "", message.log_time, decoded)
                 for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True)]
+
+
+def foxglove_layout() -> dict[str, Any]:
+    """The Foxglove layout shipped as docs/foxglove_layout.json (Layouts -> Import from file):
+    the 3D panel with the course and the robot, plots of pitch and roll and of each flipper's
+    angle against its set-point, the safety log and its raw messages."""
+
+    def series(path: str, label: str) -> dict[str, Any]:
+        return {"value": path, "enabled": True, "timestampMethod": "receiveTime", "label": label}
+
+    def plot(title: str, paths: list[dict[str, Any]]) -> dict[str, Any]:
+        return {"paths": paths, "showLegend": True, "legendDisplay": "floating", "showXAxisLabels": True, "showYAxisLabels": True,
+                "isSynced": True, "xAxisVal": "timestamp", "sidebarDimension": 240, "foxglovePanelTitle": title}
+
+    flippers = []
+    for i, name in enumerate(FLIPPER_NAMES):
+        flippers.append(series(f"/joint_states.joints[{i}].position", f"{name} angle"))
+        flippers.append(series(f"/flipper_command.setpoint[{i}]", f"{name} set-point"))
+    return {
+        "configById": {
+            "3D!course": {
+                "followTf": BASE, "followMode": "follow-position",
+                "cameraState": {"distance": 4.0, "perspective": True, "phi": 60.0, "thetaOffset": 60.0, "target": [0, 0, 0],
+                                "targetOffset": [0, 0, 0], "targetOrientation": [0, 0, 0, 1], "fovy": 45, "near": 0.01, "far": 500},
+                "scene": {"transforms": {"showLabel": False}},
+                "transforms": {f"frame:{WORLD}": {"visible": True}},
+                "topics": {"/course": {"visible": True}, "/tf": {"visible": True}},
+                "layers": {"grid": {"visible": True, "layerId": "foxglove.Grid", "frameId": WORLD, "size": 20, "divisions": 40,
+                                    "position": [0, 0, 0], "rotation": [0, 0, 0], "order": 1}},
+                "foxglovePanelTitle": "Course and robot",
+            },
+            "Plot!attitude": plot("Pitch and roll (rad)", [
+                series("/estimate.pitch", "pitch estimate"), series("/estimate.roll", "roll estimate"),
+                series("/imu.orientation_rpy.pitch", "IMU pitch"), series("/imu.orientation_rpy.roll", "IMU roll")]),
+            "Plot!flippers": plot("Flipper angles and set-points (rad)", flippers),
+            "Plot!torque": plot("Torque limit (N m)", [series("/flipper_command.torque_limit", "torque limit")]),
+            "RosOut!safety": {"searchTerms": [], "minLogLevel": 1, "topicToRender": "/safety", "foxglovePanelTitle": "Safety log"},
+            "RawMessages!safety": {"topicPath": "/safety", "diffEnabled": False, "diffMethod": "custom", "diffTopicPath": "",
+                                   "showFullMessageForDiff": False, "expansion": "all", "foxglovePanelTitle": "Safety events"},
+        },
+        "globalVariables": {},
+        "userNodes": {},
+        "playbackConfig": {"speed": 1.0},
+        "layout": {
+            "direction": "row", "splitPercentage": 45,
+            "first": {"direction": "column", "splitPercentage": 65, "first": "3D!course",
+                      "second": {"direction": "row", "first": "RosOut!safety", "second": "RawMessages!safety"}},
+            "second": {"direction": "column", "splitPercentage": 38, "first": "Plot!attitude",
+                       "second": {"direction": "column", "splitPercentage": 72, "first": "Plot!flippers", "second": "Plot!torque"}},
+        },
+    }
