@@ -330,11 +330,29 @@ def render_gc(rec: dict) -> list[str]:
     return lines + [""]
 
 
+def render_ray(rec: dict) -> list[str]:
+    res = rec["results"]
+    n, w = res["rows"][0]["episodes"], res["workers"]
+    lines = _head("Evaluation on Ray", rec,
+                  f"{n} episodes of `{res['policy']}` on `{res['suite']}`, run in one process, in {w} local worker processes "
+                  f"(`flipper eval --workers {w}`) and as Ray tasks on a local Ray instance of {w} CPUs (`flipper eval --ray local`), "
+                  f"twice: the first run pays for its workers' first imports. Ray's start, {res['ray_start_seconds']:.1f} s, is not counted.")
+    lines += ["| how | workers | seconds | episodes/s | records as in one process |", "|---|---|---|---|---|"]
+    lines += [f"| {r['how']} | {r['workers']} | {r['seconds']:.1f} | {r['episodes_per_s']:.2f} | {'yes' if r['same_records'] else 'no'} |" for r in res["rows"]]
+    socks = res["ray_sockets"]
+    off = [s for s in socks if not s["loopback"]]
+    lines += ["", f"The Ray instance listened on {len(socks)} sockets ({', '.join(sorted({s['process'] for s in socks}))}): "
+              + ("all on loopback." if not off else f"{len(off)} NOT on loopback: " + ", ".join(f"{s['process']} {s['address']}" for s in off) + ".")]
+    return lines + [""]
+
+
 COMMANDS = {
     "sim_throughput": "flipper bench sim", "learner": "flipper bench learner", "policies": "flipper bench policies",
     "agreement": "flipper bench agreement", "hal_timing": "flipper bench hardware", "fault_matrix": "flipper bench faults",
     "gc_pause": "flipper bench gc",
+    "ray": "flipper bench ray",
 }
+OPTIONAL = ("ray",)  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray)
 AREAS = tuple(COMMANDS)  # the result files the report reads, in the order it shows them
 
 
@@ -343,7 +361,7 @@ def render(root: Path = ROOT, shipped_dir: Path | None = None) -> str:
     from ..policies.runtime.exported import SHIPPED_DIR
 
     shipped = shipped_policies(shipped_dir or SHIPPED_DIR)
-    rec = {area: read(root / f"{area}.json", COMMANDS[area]) for area in AREAS}
+    rec = {area: read(root / f"{area}.json", COMMANDS[area]) for area in AREAS if area not in OPTIONAL or (root / f"{area}.json").exists()}
     lines = ["# Benchmarks", "",
              "Today's figures, rendered by `flipper bench report` from the results in benchmarks/ and the shipped policies' files; "
              "`flipper bench report --check` fails where this file and the results differ. Each table names the command that "
@@ -356,6 +374,8 @@ def render(root: Path = ROOT, shipped_dir: Path | None = None) -> str:
     lines += render_hal(rec["hal_timing"])
     lines += render_faults(rec["fault_matrix"])
     lines += render_gc(rec["gc_pause"])
+    if "ray" in rec:
+        lines += render_ray(rec["ray"])
     return "\n".join(lines).rstrip("\n") + "\n"
 
 

@@ -215,6 +215,12 @@ def _add_bench(sub) -> None:
         q = bsub.add_parser(name, help=text, description=module.__doc__.split("\n\n")[0])
         module.add_arguments(q)
         q.set_defaults(func=lambda args, _run=module.run: _run(args, args.command_line))
+    from ..integration import ray_benchmark  # imports Ray only when the benchmark runs
+
+    q = bsub.add_parser("ray", help="evaluation episodes/s in one process, in local workers and on a local Ray instance",
+                        description=ray_benchmark.__doc__.split("\n\n")[0])
+    ray_benchmark.add_arguments(q)
+    q.set_defaults(func=lambda args: ray_benchmark.run(args, args.command_line))
     r = bsub.add_parser("report", help="render BENCHMARKS.md from the results in benchmarks/", description="Renders BENCHMARKS.md from benchmarks/*.json and the shipped policies' training.json and eval_SUITE.json.")
     r.add_argument("--check", action="store_true", help="only compare: exit 1 where BENCHMARKS.md differs from what the results render")
     r.add_argument("--out", default=None, help="the file to write or check (default: BENCHMARKS.md of the checkout)")

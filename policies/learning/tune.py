@@ -337,6 +337,8 @@ def check_storage_reachable(ray: Any, storage: str) -> None:
     probe = ray.remote(num_cpus=0, max_retries=0)(_study_id)
     seen = ray.get([probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n, soft=False)).remote(storage) for n in nodes])
     mine = _study_id(storage)
+    if mine is None:
+        raise ValueError(f"no study at {storage}")
     blind = [n[:8] for n, s in zip(nodes, seen) if s != mine]
     if blind:
         raise ValueError(f"{len(blind)} of {len(nodes)} Ray nodes ({', '.join(blind)}) do not see the study at {storage}: give --storage a "
