@@ -87,7 +87,8 @@ def _num(v: float) -> float | None:
 
 
 def _nums(values: Iterable[float]) -> list[float | None]:
-    return [_num(v) for v in values]
+    vals = values.tolist() if hasattr(values, "tolist") else [float(v) for v in values]  # numpy: one conversion
+    return [v if math.isfinite(v) else None for v in vals]
 
 
 def quat_multiply(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
@@ -107,7 +108,8 @@ def quat_from_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, 
 
 
 class McapRecorder:
-    """One MCAP file of the topics in the module docstring.  Not thread-safe: one writer thread.
+    """One MCAP file of the topics in the module docstring.  Any thread may log (the SDK's writer
+    locks); the per-topic ``counts`` are for reports and tests.
 
     ``compression`` is "zstd" (default, smaller files), "lz4" (cheaper chunk flushes) or None;
     ``chunk_size`` bounds the work one message's write can trigger (a chunk is compressed
