@@ -71,13 +71,86 @@ from .perception import FlatPerception, NoPerception, PerceptionSource
 from ..policies.runtime.interface import Policy
 from ..policies.runtime.simple import HoldPolicy
 from .policy import PolicyRunner, ProcessPolicyRunner, make_policy_runner
-from .safety import STOPPED, SafetyState, SafetySupervisor
+from .safety import STOPPED, SafetyState, SafetySupervisor, fault_cause
 from .telemetry import TelemetryWriter
 from .timing import RateScheduler, TimingStats
 
 __all__ = ["FlipperController", "Lifecycle"]
 
 logger = logging.getLogger(__name__)
+
+# A drive seen in FAULT with no EMCY and no error code in TPDO2 yet (both frames may have
+# been lost): its error code 0x603F is read by SDO, beside the cycle, in tries this long,
+# for at most this long in all. Half the frames lost each way lets one try in four through:
+# 40 tries leave one stop in 10^5 without its cause.
+CAUSE_TRY_TIMEOUT = 0.05  # s per SDO try (a drive answers in a few ms)
+CAUSE_PATIENCE = 2.0  # s for all tries of one read
+
+
+class FaultCauseReads:
+    """SDO reads of the error code 0x603F of drives whose fault stop has no cause yet,
+    each in a thread of its own so that the cycle never waits for an SDO answer; the
+    cycle picks the finished ones up (``finished``) and names the stop's cause."""
+
+    def __init__(self, try_timeout: float = CAUSE_TRY_TIMEOUT, patience: float = CAUSE_PATIENCE) -> None:
+        self.try_timeout, self.patience = try_timeout, patience
+        self._lock = threading.Lock()
+        self._started: set[int] = set()  # stop event indices asked for
+        self._done: list[tuple[int, str, int | None]] = []  # (event index, drive, code or None when no answer)
+        self._threads: list[threading.Thread] = []
+        self._closed = threading.Event()
+        self.records: list[dict[str, Any]] = []  # one per read, for the report
+
+    def request(self, index: int, drive: Drive) -> None:
+        """Read ``drive``'s error code for stop event ``index`` (once per event)."""
+        with self._lock:
+            if index in self._started or self._closed.is_set():
+                return
+            self._started.add(index)
+        t = threading.Thread(target=self._read, args=(index, drive), name=f"fault-cause {drive.name}", daemon=True)
+        self._threads.append(t)
+        t.start()
+
+    def _read(self, index: int, drive: Drive) -> None:
+        sdo = drive.node.sdo
+        started = time.monotonic()
+        tries, code, error = 0, None, ""
+        # Short tries, each one request (configure's and clean-up's SDOs keep timing.sdo_timeout).
+        saved = sdo.RESPONSE_TIMEOUT, sdo.MAX_RETRIES
+        sdo.RESPONSE_TIMEOUT, sdo.MAX_RETRIES = self.try_timeout, 1
+        try:
+            while not self._closed.is_set() and time.monotonic() - started < self.patience:
+                tries += 1
+                try:
+                    data = sdo.upload(p.ERROR_CODE, 0)
+                    code = int.from_bytes(data[:2], "little")
+                    break
+                except Exception as exc:  # noqa: BLE001 - a lost request or answer: try again
+                    error = f"{type(exc).__name__}: {exc}"
+        finally:
+            sdo.RESPONSE_TIMEOUT, sdo.MAX_RETRIES = saved
+        record = {"node": drive.name, "code": None if code is None else f"0x{code:04X}", "tries": tries,
+                  "seconds": time.monotonic() - started, "error": "" if code is not None else error}
+        with self._lock:
+            self._done.append((index, drive.name, code))
+            self.records.append(record)
+        if code is None:
+            logger.warning("%s: no answer to the SDO read of its error code 0x603F (%d tries): %s", drive.name, tries, error)
+
+    def finished(self) -> list[tuple[int, str, int | None]]:
+        with self._lock:
+            done, self._done = self._done, []
+        return done
+
+    def pending(self) -> bool:
+        return any(t.is_alive() for t in self._threads)
+
+    def close(self, timeout: float = 1.0) -> None:
+        """Stop reading (before other SDO traffic, such as clean-up's, goes to the drives)."""
+        self._closed.set()
+        end = time.monotonic() + timeout
+        for t in self._threads:
+            t.join(max(0.0, end - time.monotonic()))
 
 
 class Lifecycle(str, Enum):
@@ -125,6 +198,7 @@ class FlipperController:
         self.trajectory = FlipperTrajectory(t.period, self.robot)
         self.operator = HeadingHoldOperator(speed, heading_gain, robot=self.robot)
         self.supervisor = SafetySupervisor(config)
+        self.fault_causes = FaultCauseReads(min(CAUSE_TRY_TIMEOUT, t.sdo_timeout))
         self.realtime = realtime
         # Made at configure() (a policy process starts with the bus), kept after clean-up for its counts.
         self._runner: PolicyRunner | ProcessPolicyRunner | None = None
@@ -328,11 +402,15 @@ class FlipperController:
                 if not self.supervisor.armed:
                     break
         elif self.supervisor.stopped:
-            # Latched stop: let the quick stop finish, then take the voltage off.
+            # Latched stop: let the quick stop finish (and a read of a drive's error code
+            # name the stop's cause), then take the voltage off.
             hold_until = time.monotonic() + self.config.safety.stop_hold_time
-            while time.monotonic() < hold_until:
+            cause_until = time.monotonic() + self.fault_causes.patience + 0.1
+            while time.monotonic() < hold_until or (self.fault_causes.pending() and time.monotonic() < cause_until):
                 self._cycle()
                 self._pace()
+            if self.fault_causes.records:
+                self._cycle()  # picks up the last read's answer
             self.supervisor.reset(f"{reason} after {self.supervisor.state.value}")
         self.supervisor.disarm(reason)
         self._policy_running = False
@@ -373,6 +451,7 @@ class FlipperController:
                 self.deactivate()
             except Exception as exc:  # noqa: BLE001 - cleanup must go on
                 logger.error("deactivate failed during cleanup: %s", exc)
+        self.fault_causes.close()
         if self.network is not None and self.lifecycle == Lifecycle.INACTIVE:
             try:
                 self.network.nmt.state = "PRE-OPERATIONAL"
@@ -523,10 +602,23 @@ class FlipperController:
         for name in list(self._enabled):
             if sample.drives[name].state != p.OPERATION_ENABLED:
                 sup.drive_left_enabled(name, sample.drives[name].state)
+        self._learn_fault_causes()
         state = sup.state
         command = self._armed_command(sample) if state == SafetyState.ARMED else self._stopped_command(sample, state)
         self.setpoint, self.torque_limit_sent, self.track_command = command.flipper_setpoint, command.torque_limit, command.track_command
         return command
+
+    def _learn_fault_causes(self) -> None:
+        """Name the causes the SDO reads found; start a read for each drive-fault stop whose
+        cause neither an EMCY nor TPDO2 has told (the supervisor names those itself)."""
+        sup = self.supervisor
+        for index, _, code in self.fault_causes.finished():
+            if code is not None:
+                sup.name_cause(index, fault_cause(code))
+        for index, event in sup.causes_wanted():
+            drive = self.drives.get(event.node or "")
+            if drive is not None:
+                self.fault_causes.request(index, drive)
 
     def _armed_command(self, sample: CycleSample) -> Command:
         sup, period = self.supervisor, self.config.timing.period
@@ -693,6 +785,7 @@ class FlipperController:
                 "invalid_actions": sup.invalid_actions,
                 "clamped_setpoints": sup.clamped_setpoints,
                 "emcy": [{"node": n, "code": f"0x{c:04X}", "description": d} for n, c, d in sup.emcy_received],
+                "fault_cause_reads": list(self.fault_causes.records),
             },
             "policy_steps": self.policy_steps,
             "policy_answers": self.policy_answers,

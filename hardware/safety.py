@@ -56,6 +56,11 @@ def stop_events(events: list[dict]) -> list[dict]:
     return [e for e in events if e["to"] in stops]
 
 
+def fault_cause(code: int) -> str:
+    """A drive's error code (EMCY, TPDO2 or 0x603F) as the cause of its fault stop."""
+    return f"error code 0x{code:04X}: {p.describe_error(code)}" if code else "error code 0x0000: the drive reports no error"
+
+
 def stop_message(event: dict) -> str:
     """One stop event as a line: reason (cause) [node]."""
     return event["reason"] + (f" ({event['cause']})" if event.get("cause") else "") + (f" [{event['node']}]" if event["node"] else "")
@@ -183,10 +188,12 @@ class SafetySupervisor:
               syncs: Sequence[float] | None = None) -> list[tuple[str, str]]:
         """Act on EMCYs, faults and staleness; returns the current problems."""
         with self._lock:
+            emcy_codes: dict[str, int] = {}
             for node, code, desc in emcy:
                 self.emcy_received.append((node, code, desc))
                 if code & 0xFF00:
                     self.trip(SafetyState.FAULT, f"EMCY 0x{code:04X} ({desc})", node)
+                    emcy_codes[node] = code
                 else:
                     logger.info("safety: %s cleared its error (EMCY 0x0000)", node)
             found = self.problems(now, health, drives, syncs)
@@ -197,19 +204,40 @@ class SafetySupervisor:
                     self.trip(SafetyState.FAULT, faulted[0][1], faulted[0][0])
                 else:
                     self.trip(SafetyState.QUICK_STOP, reason, node)
-            self._name_fault_causes(drives)
+            self._name_fault_causes(drives, emcy_codes)
             return found
 
-    def _name_fault_causes(self, drives: dict[str, DriveSample]) -> None:
-        """Give a "drive in FAULT" stop the drive's error code once it is known."""
-        for i in range(len(self.events) - 1, -1, -1):
-            event = self.events[i]
-            if event.state not in STOPPED:
-                return  # only the stops since the last arm or reset
+    def _name_fault_causes(self, drives: dict[str, DriveSample], emcy_codes: dict[str, int]) -> None:
+        """Give a "drive in FAULT" stop the drive's error code once it is known: from an
+        EMCY that came after the stop, or from the error code in TPDO2."""
+        for i, event in self.causes_wanted(any_state=True):
             s = drives.get(event.node or "")
-            if event.cause is None and event.reason.startswith("drive") and s is not None and s.error_code:
-                self.events[i] = replace(event, cause=f"error code 0x{s.error_code:04X}: {p.describe_error(s.error_code)}")
-                logger.warning("safety: %s's fault: %s", event.node, self.events[i].cause)
+            code = emcy_codes.get(event.node or "") or (s.error_code if s is not None else 0)
+            if code:
+                self.name_cause(i, fault_cause(code))
+
+    def causes_wanted(self, any_state: bool = False) -> list[tuple[int, SafetyEvent]]:
+        """The stops since the last arm or reset that a drive's state caused and whose
+        cause is not known yet, as (index in ``events``, event): those in FAULT only,
+        unless ``any_state`` (a drive that left OPERATION ENABLED for quick stop may
+        report an error code too)."""
+        with self._lock:
+            out = []
+            for i in range(len(self.events) - 1, -1, -1):
+                event = self.events[i]
+                if event.state not in STOPPED:
+                    break
+                if event.cause is None and event.node and event.reason.startswith("drive") and (any_state or event.state == SafetyState.FAULT):
+                    out.append((i, event))
+            return out
+
+    def name_cause(self, index: int, cause: str) -> None:
+        """Give stop event ``index`` its cause, learned after the stop (EMCY, TPDO2 or an SDO read of 0x603F)."""
+        with self._lock:
+            event = self.events[index]
+            if event.cause is None:
+                self.events[index] = replace(event, cause=cause)
+                logger.warning("safety: %s's fault: %s", event.node, cause)
 
     def drive_left_enabled(self, name: str, state: str) -> None:
         """An enabled drive reported another state while armed."""

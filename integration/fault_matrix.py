@@ -23,18 +23,23 @@ import argparse
 import shlex
 import sys
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import can
 import numpy as np
 
+from ..hardware import protocol as p
 from ..hardware.safety import stop_events, stop_message
+from ..hardware.virtual import VirtualRobot
 from ..hardware.virtual.faults import FaultSpec, NaNPolicy, SlowPolicy
 from ..robot import DEFAULT_ROBOT
 from .benchmark_report import ROOT, measure
 
 ONSET = 2.0  # s after the drives are enabled
+INJECT_AFTER = 0.05  # s after the onset: a scenario's injected drive fault, once the relay's faults act
 
 
 @dataclass
@@ -47,6 +52,7 @@ class Scenario:
     within: float | None = 0.3  # s from onset to the stop
     note: str = ""
     counted: str | None = None  # the report counter that must show the fault: malformed, implausible, error_frames, invalid_actions, policy_overruns
+    inject: Callable[[VirtualRobot], None] | None = None  # done to the virtual robot at the onset (a drive fault)
 
 
 def scenarios() -> list[Scenario]:
@@ -70,6 +76,10 @@ def scenarios() -> list[Scenario]:
                  note="malformed frames are counted and dropped; two malformed heartbeats in a row from one node are a lost heartbeat"),
         Scenario("error frames 5%", "drive", f(error_frames=0.05), counted="error_frames", note="error frames are counted"),
         Scenario("silence front_left drive", "stop", f(silence_node=1), names=("front_left",)),
+        Scenario("front_left faults, its EMCY and TPDO2 lost", "stop", f(drop_ids=(p.EMCY_BASE + 1, p.tpdo_cob_id(2, 1))),
+                 inject=lambda vr: vr.drive("front_left").inject_fault(p.EMCY_OVERCURRENT, "over-current"), names=("over-current",),
+                 note="the drive's FAULT statusword stops the robot; neither its EMCY nor the error code in TPDO2 arrives, so the "
+                      "controller reads the error code 0x603F by SDO and the stop names the cause"),
         Scenario("freeze the IMU", "stop", f(freeze_node=10), names=("imu", "frozen")),
         Scenario("drop 50% for 1 s, then clear and re-arm", "recover", FaultSpec(start=ONSET, stop=ONSET + 1.0, drop=0.5, direction="both"),
                  names=("heartbeat", "stale"), note="the stop is latched; once the fault has cleared the operator resets the faults, re-arms, and the robot drives on to the goal"),
@@ -100,8 +110,19 @@ def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", 
     from .over_can import run_over_can
 
     log = log_dir / (sc.name.replace(" ", "_").replace("%", "pct").replace("(", "").replace(")", "").replace("+", "") + ".blf")
+    on_cycle = None
+    if sc.inject is not None:
+        inject, state = sc.inject, {"t0": None, "done": False}
+
+        def on_cycle(ctl, plant, vr) -> None:  # noqa: ANN001 - run_over_can's OnCycle
+            # On the wall clock, as the relay's window: INJECT_AFTER into it, once its faults act.
+            now = time.monotonic()
+            state["t0"] = state["t0"] or now
+            if not state["done"] and now - state["t0"] >= ONSET + INJECT_AFTER:
+                state["done"] = True
+                inject(vr)
     rec = run_over_can(policy, terrain, 0.0, seed, max_seconds=max_seconds, can_log=log, faults=sc.faults, policy_wrapper=sc.policy_wrapper,
-                       realtime=True, sniff=True, rearm=sc.expect == "recover")
+                       realtime=True, sniff=True, rearm=sc.expect == "recover", on_cycle=on_cycle)
     events = rec["report"]["safety"]["events"]
     armed = [e for e in events if e["to"] == "armed"]
     stops = stop_events(events)
@@ -153,6 +174,7 @@ def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", 
         "checks": checks,
         "reaction_s": reaction,
         "message": message,
+        "stop_events": stops,
         "success": rec["success"],
         "frames": {"sent": frames["sent"], "received": frames["received"], "malformed": frames["malformed"], "unknown_id": frames["unknown_id"],
                    "error_frames": frames["error_frames"], "logged": logged, "log_expected": expected_frames},
@@ -162,6 +184,7 @@ def run_scenario(sc: Scenario, policy: str = "baseline", terrain: str = "flat", 
         "policy_overruns": rec["report"].get("policy_overruns"),
         "arm_refusals": rec.get("arm_refusals", []),
         "faults_applied": rec.get("faults", {}),
+        "fault_cause_reads": rec["report"]["safety"].get("fault_cause_reads", []),
         "log": str(log),
     }
 
@@ -188,6 +211,9 @@ def markdown(results: list[dict]) -> str:
             extra.append(f"{r['overruns']} cycle overruns")
         if r["faults_applied"].get("heartbeats_dropped_in_a_row", 0) >= 2:
             extra.append(f"{r['faults_applied']['heartbeats_dropped_in_a_row']} heartbeats of one node dropped in a row")
+        reads = [x for x in r.get("fault_cause_reads", []) if x["code"] is not None]
+        if reads:
+            extra.append("error code read by SDO: " + ", ".join(f"{x['node']} {x['code']} ({x['tries']} tries)" for x in reads))
         if r.get("arm_refusals"):
             extra.append(f"re-arm refused {len(r['arm_refusals'])} times first ({r['arm_refusals'][0]})")
         if extra:

@@ -3,7 +3,7 @@
 FaultRelay joins two python-can channels (the controller's and the devices')
 and forwards every frame, applying the faults of a FaultSpec on the way:
 dropped, delayed, duplicated, reordered and corrupted frames, wrong payload
-lengths, a silenced node, a frozen node (its frames keep coming with the
+lengths, the frames of given COB-IDs (a drive's EMCY), a silenced node, a frozen node (its frames keep coming with the
 payloads it sent when the freeze began), and error frames.  It speaks only
 CAN, so neither side can tell it from a bad cable or a failing device.
 Policy faults wrap the policy instead: SlowPolicy makes every call take longer
@@ -42,6 +42,7 @@ class FaultSpec:
     silence_node: int | None = None  # every frame from this node id is dropped
     freeze_node: int | None = None  # this node's frames repeat the payloads from the start of the fault
     error_frames: float = 0.0  # probability per frame of an extra error frame
+    drop_ids: tuple[int, ...] = ()  # every frame with one of these COB-IDs is dropped (a drive's EMCY, say)
     direction: str = "to_controller"
     start: float = 0.0
     stop: float | None = None
@@ -52,6 +53,8 @@ class FaultSpec:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"FaultSpec.{name} is a probability in [0, 1], got {v}")
+        if any(not 0 <= c <= 0x7FF for c in self.drop_ids):
+            raise ValueError(f"FaultSpec.drop_ids are 11-bit COB-IDs, got {[hex(c) for c in self.drop_ids]}")
         if not 0.0 <= self.delay <= 1.0:
             raise ValueError(f"FaultSpec.delay must be in [0, 1] s, got {self.delay}")
         if self.direction not in DIRECTIONS:
@@ -76,6 +79,7 @@ class FaultCounts:
     corrupted: int = 0
     wrong_length: int = 0
     silenced: int = 0
+    dropped_by_id: int = 0  # frames of FaultSpec.drop_ids
     frozen: int = 0
     error_frames: int = 0
     per_direction: dict = field(default_factory=lambda: {"to_controller": 0, "to_devices": 0})
@@ -175,6 +179,9 @@ class FaultRelay:
         node = node_of(msg.arbitration_id)
         if s.silence_node is not None and node == s.silence_node:
             c.silenced += 1
+            return []
+        if msg.arbitration_id in s.drop_ids and not msg.is_error_frame:
+            c.dropped_by_id += 1
             return []
         if s.freeze_node is not None and node == s.freeze_node and not msg.is_error_frame:
             key = msg.arbitration_id

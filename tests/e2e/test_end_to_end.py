@@ -49,11 +49,27 @@ def test_silenced_drive_stops_every_drive_within_three_heartbeat_periods():
 
 
 @pytest.mark.realtime
-def test_half_the_frames_lost_is_a_safe_stop():
-    # Random loss on a real-time run: a run can also end in a way the machine's load decides.
-    _first_run_that_passes(
-        lambda: _scenario("drop50", "stop", FaultSpec(start=ONSET, drop=0.5, direction="both"), names=("heartbeat", "stale")),
-        lambda r: [] if r["passed"] else [r["checks"], r["message"], r["reaction_s"]])
+def test_half_the_frames_lost_is_a_safe_stop_that_names_its_cause():
+    # Under load a drive can fault (the controller's heartbeat lost) before the controller
+    # sees four stale TPDOs, and its EMCY be lost: the stop then says "drive ... FAULT", and
+    # the error code read by SDO, tried until an answer gets through, names the cause.
+    # The reaction time is the silenced-drive test's and the fault matrix's to check: on a
+    # loaded machine late cycles stretch it, whatever the loss does.
+    r = _scenario("drop50", "stop", FaultSpec(start=ONSET, drop=0.5, direction="both"), names=("heartbeat", "stale"))
+    checks = {k: v for k, v in r["checks"].items() if not k.startswith("stop within")}
+    assert all(checks.values()), [checks, r["message"]]
+    drive_faults = [e for e in r["stop_events"] if e["to"] == "fault" and e["reason"].startswith("drive")]
+    assert all(e["cause"] and e["cause"].startswith("error code 0x") for e in drive_faults), drive_faults
+
+
+@pytest.mark.realtime
+def test_a_drive_fault_whose_emcy_and_tpdo2_are_lost_stops_with_its_cause():
+    from flipperctl.integration.fault_matrix import scenarios
+
+    sc = next(s for s in scenarios() if "EMCY and TPDO2 lost" in s.name)
+    r = run_scenario(sc, POLICY, max_seconds=ONSET + 1.0)
+    assert r["checks"]["safe stop"] and "over-current" in r["message"], r
+    assert any(x["node"] == "front_left" and x["code"] == "0x2310" for x in r["fault_cause_reads"]), r["fault_cause_reads"]
 
 
 @pytest.mark.realtime
