@@ -4,6 +4,7 @@ simulated pose, and every frame of the course's CAN log (lockstep, a few seconds
 from __future__ import annotations
 
 from collections import Counter
+from pathlib import Path
 
 import can
 
@@ -36,3 +37,15 @@ def test_demo_course_mcap_has_scene_pose_and_the_logs_frames(tmp_path):
     assert count["/imu"] == count["/joint_states"] >= rec["cycles"]
     frames = sum(len(m["frames"]) for topic, _, _, m in msgs if topic == "/can")
     assert frames == len(list(can.LogReader(str(log)))) > 15 * rec["cycles"]  # every frame of the log (SDO, NMT, PDOs, heartbeats)
+
+
+def test_demo_telemetry_option_defaults_to_mcap():
+    import pytest
+
+    from flipperctl.integration.virtual_demo import demo_over_can
+    from flipperctl.tools.cli import build_parser
+
+    assert build_parser().parse_args(["demo"]).telemetry == "mcap"
+    assert build_parser().parse_args(["demo", "--telemetry", "csv"]).telemetry == "csv"
+    with pytest.raises(ValueError, match="mcap, csv"):
+        demo_over_can("baseline", Path("unused"), telemetry="parquet")

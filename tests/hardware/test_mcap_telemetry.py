@@ -126,3 +126,21 @@ def test_flipper_deploy_telemetry_mcap_holds_every_frame_without_a_log_option(tm
     frames = sum(len(m["frames"]) for topic, _, _, m in read_mcap(path) if topic == "/can")
     assert frames >= rep["can_log_frames"] > 0  # the report counts up to the end of the run, the log to clean-up
     assert count["/imu"] >= rep["timing"]["cycles"] >= 40
+
+
+def test_write_cost_script_times_every_format_on_the_same_records(tmp_path):
+    from flipperctl.hardware import mcap_bench
+
+    record = {"t": 0.0, "cycle": 0, "safety": "armed", "drive_states": "|".join(["operation_enabled"] * 6), "torque_limit": 40.0,
+              "roll_estimate": 0.0, "pitch_estimate": 0.1, "policy_step": False, "invalid_action": "", "latency_ms": 1.0,
+              **{name: [0.01 * i for i in range(n)] for name, n in mcap_bench.ARRAYS.items()}}
+    w = TelemetryWriter(tmp_path / "r.csv")
+    for k in range(20):
+        w.write(dict(record, t=0.01 * k, cycle=k))
+    w.close()
+    assert mcap_bench.records_from_csv(tmp_path / "r.csv")[5]["q"].tolist() == [0.0, 0.01, 0.02, 0.03]
+    out = tmp_path / "bench.json"
+    assert mcap_bench.main(["--records", str(tmp_path / "r.csv"), "--rounds", "1", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["records"] == 20 and set(res["formats"]) == {".csv", ".jsonl", ".mcap"}
+    assert all(f["median_us"] > 0 and f["bytes_per_1000_records"] > 0 for f in res["formats"].values())
