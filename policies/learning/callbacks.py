@@ -51,17 +51,6 @@ class VecCheckpointCallback(BaseCallback):
         return True
 
 
-def sb3_policy_fn(model, vec_normalize=None):
-    """obs -> deterministic action, with the training run's observation normalisation."""
-
-    def act(obs: np.ndarray) -> np.ndarray:
-        o = vec_normalize.normalize_obs(obs) if vec_normalize is not None else obs
-        action, _ = model.predict(o, deterministic=True)
-        return action
-
-    return act
-
-
 # Who hears each held-out evaluation of a run started inside evaluation_listener() (a tuning trial
 # reports it to Optuna's pruner); the listener returning False stops the run at that evaluation.
 _evaluation_listener: ContextVar[Callable[[dict], bool] | None] = ContextVar("evaluation_listener", default=None)
@@ -83,8 +72,10 @@ class HeldOutEvalCallback(BaseCallback):
     Each record goes to the evaluation_listener() active when the callback is made."""
 
     def __init__(self, env_id: str, env_kwargs: dict, every: int, episodes: int, seed: int, path: Path, residual_scale: float = 0.0, residual_gate: str | None = None,
-                 belly_push: bool = False) -> None:
+                 belly_push: bool = False, workers: int = 1) -> None:
         super().__init__()
+        self.workers = workers  # > 1: the episodes run in that many worker processes (held_out.EvalWorkers)
+        self._pool = None
         self.belly_push = belly_push
         self.residual_scale = residual_scale
         self.residual_gate = residual_gate
@@ -104,6 +95,10 @@ class HeldOutEvalCallback(BaseCallback):
 
         self._env = gym.make(self.env_id, **self.env_kwargs)
         self._next = (self.num_timesteps // self.every + 1) * self.every
+        if self.workers > 1:
+            from .held_out import EvalWorkers
+
+            self._pool = EvalWorkers(self.env_id, self.env_kwargs, self.workers, self.residual_scale, self.residual_gate, self.belly_push)
 
     def _on_step(self) -> bool:
         if self.num_timesteps >= self._next:
@@ -114,17 +109,16 @@ class HeldOutEvalCallback(BaseCallback):
         return True
 
     def evaluate(self) -> dict:
-        act = sb3_policy_fn(self.model, self.model.get_vec_normalize_env())
-        if self.residual_scale > 0:
-            from ..runtime.gates import gated_correction
-            from .residual import BaselineController, combine
+        from .held_out import held_out_policy
 
-            u = self._env.unwrapped
-            base = BaselineController(u.builder, u.mapping, belly_push=self.belly_push)
-            net = act
-            act = lambda obs: combine(base(obs), gated_correction(self.residual_gate, base, obs, net(obs)), self.residual_scale)  # noqa: E731
         t0 = time.time()
-        eps = [run_episode(self._env, act, self.seed + i) for i in range(self.episodes)]
+        seeds = [self.seed + i for i in range(self.episodes)]
+        vec_normalize = self.model.get_vec_normalize_env()
+        if self._pool is not None:
+            eps = self._pool.episodes(self.model, vec_normalize, seeds)
+        else:
+            act = held_out_policy(self.model, vec_normalize, self._env, self.residual_scale, self.residual_gate, self.belly_push)
+            eps = [run_episode(self._env, act, s) for s in seeds]
         rec = {
             "timesteps": int(self.num_timesteps),
             "success_rate": float(np.mean([e["success"] for e in eps])),
@@ -147,6 +141,8 @@ class HeldOutEvalCallback(BaseCallback):
                 self.listener(rec)
         if self._env is not None:
             self._env.close()
+        if self._pool is not None:
+            self._pool.close()
 
 
 class RewardTermLogger(BaseCallback):

@@ -89,6 +89,9 @@ class TrainConfig(Checked):
     eval_every: int = setting(25_000, low=1)
     eval_episodes: int = setting(10, low=1)
     eval_seed: int = setting(10_000, low=0)  # held-out: training episodes are seeded from the run seed
+    # Worker processes of each held-out evaluation (0: one per core). Training waits while it
+    # runs, so its episodes may use every core; the records do not depend on the count.
+    eval_workers: int = setting(0, low=0)
     checkpoint_every: int = setting(25_000, low=1)
     max_minutes: float | None = setting(None, low=0.0)  # wall-time limit; 0 or None: none
 
@@ -229,6 +232,17 @@ def _latest_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
     return (checkpoint_files(run_dir, steps[-1])[0], steps[-1]) if steps else None
 
 
+def training_envs(config: TrainConfig, env_id: str, seed: int, reward_cfg: RewardConfig):
+    """The run's vectorised training envs (before observation normalisation): ``n_envs`` of
+    ``env_id`` with the training reward, in worker processes or in this one."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    train_kwargs = {**config.env_kwargs, **config.train_env_kwargs}
+    fns = [make_env_fn(env_id, seed * 1000, i, reward_cfg, train_kwargs, residual_scale=config.residual_scale, residual_gate=config.residual_gate,
+                       belly_push=config.baseline_belly_push) for i in range(config.n_envs)]
+    return SubprocVecEnv(fns, start_method="spawn") if config.vec_env == "subproc" and config.n_envs > 1 else DummyVecEnv(fns)
+
+
 def train(
     config: TrainConfig,
     out_dir: str | Path,
@@ -248,10 +262,11 @@ def train(
     import torch
     from stable_baselines3 import A2C, TD3
     from stable_baselines3.common.utils import set_random_seed
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import VecNormalize
 
     from .exploration import make_action_noise
     from .callbacks import ActorWarmupCallback, HeldOutEvalCallback, RewardTermLogger, StepLimitCallback, TimeLimitCallback, VecCheckpointCallback
+    from .held_out import eval_worker_count
 
     torch.set_num_threads(1)  # two cores: env workers and the learner share them
     config.validate()
@@ -266,10 +281,7 @@ def train(
     reward_cfg.resolved()  # validate early
 
     set_random_seed(seed)
-    train_kwargs = {**config.env_kwargs, **config.train_env_kwargs}
-    fns = [make_env_fn(env_id, seed * 1000, i, reward_cfg, train_kwargs, residual_scale=config.residual_scale, residual_gate=config.residual_gate,
-                       belly_push=config.baseline_belly_push) for i in range(config.n_envs)]
-    venv = SubprocVecEnv(fns, start_method="spawn") if config.vec_env == "subproc" and config.n_envs > 1 else DummyVecEnv(fns)
+    venv = training_envs(config, env_id, seed, reward_cfg)
     latest = _latest_checkpoint(out) if resume else None
     if resume and latest is None:
         print(f"no checkpoint in {out / 'checkpoints'}: starting a new run")
@@ -334,7 +346,7 @@ def train(
     callbacks = [
         VecCheckpointCallback(config.checkpoint_every, out / "checkpoints", save_replay_buffer=config.algo == "td3"),
         HeldOutEvalCallback(env_id, config.env_kwargs, config.eval_every, config.eval_episodes, config.eval_seed, out / "evaluations.json", config.residual_scale, config.residual_gate,
-                            config.baseline_belly_push),
+                            config.baseline_belly_push, eval_worker_count(config.eval_workers, config.eval_episodes)),
         RewardTermLogger(),
     ]
     if config.actor_warmup_steps:
