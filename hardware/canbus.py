@@ -42,6 +42,10 @@ def open_bus(config: BusConfig, receive_own_messages: bool | None = None) -> can
     """Open the python-can bus named by ``config`` (any interface, by configuration alone)."""
     own = config.receive_own_messages if receive_own_messages is None else receive_own_messages
     try:
+        if config.interface == "remote":  # another process's bus over loopback (hardware.remote)
+            from .remote import LoopbackRemoteBus
+
+            return LoopbackRemoteBus(config.channel, receive_own_messages=own, bitrate=config.bitrate)
         return can.Bus(interface=config.interface, channel=config.channel, bitrate=config.bitrate, receive_own_messages=own)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         raise BusError(f"cannot open CAN bus {config.interface}/{config.channel}: {exc}") from exc

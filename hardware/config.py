@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import can
+
 from ..onboard.config import CONTROL_HZ, CYCLE_HZ
 from ..onboard.schema import Checked, build, load, setting
 from ..robot import DEFAULT_ROBOT, FLIPPER_NAMES, TRACK_NAMES, RobotDescription
@@ -42,7 +44,8 @@ NODE_ID = {"low": 1, "high": 127}  # CANopen node ids
 
 @dataclass(frozen=True)
 class BusConfig(_Group):
-    """Which python-can bus.  ``socketcan``/``can0`` on the robot, ``virtual`` in-process."""
+    """Which python-can bus.  ``socketcan``/``can0`` on the robot, ``virtual`` in-process,
+    ``remote``/``ws://127.0.0.1:PORT/`` for a virtual robot in another process (hardware.remote)."""
 
     interface: str = "virtual"
     channel: str = "flipper0"
@@ -54,6 +57,13 @@ class BusConfig(_Group):
     def relations(self) -> None:
         _check(bool(self.interface), "interface", f"must be a python-can interface name, got {self.interface!r}")
         _check(bool(self.channel), "channel", f"must be a non-empty channel name, got {self.channel!r}")
+        if self.interface == "remote":
+            from .remote import loopback_url
+
+            try:
+                loopback_url(self.channel)
+            except can.CanError as exc:
+                _check(False, "channel", str(exc))
 
 
 @dataclass(frozen=True)

@@ -2,8 +2,9 @@
 
 Drives the shipped policy over mixed courses and prints a summary table,
 writes a plot of pitch, roll and flipper angles and an mp4.  By default the
-policy runs through the hardware layer over the embedded virtual CAN bus, on
-the simulator-backed virtual robot, and the first course's telemetry is an MCAP
+policy runs through the hardware layer over CAN, on the simulator-backed virtual
+robot in a process of its own (served on 127.0.0.1; ``in_process`` keeps it in
+this process on the virtual bus), and the first course's telemetry is an MCAP
 file that opens in Foxglove (or CSV); ``--sim-only`` drives the simulator
 directly (its first course as MCAP too).
 """
@@ -24,7 +25,7 @@ def _policy_spec(name: str) -> str:
 
 
 def run_demo(out: str | Path = "out/demo", *, seed: int = 1, courses: int = 3, policy: str = "shipped", video: bool = True,
-             sim_only: bool = False, telemetry: str = "mcap") -> int:
+             sim_only: bool = False, telemetry: str = "mcap", in_process: bool = False) -> int:
     """Drive ``courses`` mixed courses from ``seed`` with ``policy`` (over the virtual CAN bus,
     or in the simulator alone with ``sim_only``); the summary, the plot, the telemetry
     (``telemetry``: mcap or csv) and (with ``video``) the mp4 of the first course go to ``out``."""
@@ -37,7 +38,8 @@ def run_demo(out: str | Path = "out/demo", *, seed: int = 1, courses: int = 3, p
     else:
         from .virtual_demo import demo_over_can
 
-        rows = demo_over_can(spec, out, seed=seed, courses=courses, video=video, telemetry=telemetry)
+        # The virtual robot in a process of its own, served on 127.0.0.1 (in_process: in this one).
+        rows = demo_over_can(spec, out, seed=seed, courses=courses, video=video, telemetry=telemetry, split=not in_process)
         tel = out / f"course_0_telemetry.{telemetry}"
     _print_table(rows)
     (out / "summary.json").write_text(json.dumps(rows, indent=1, default=float))

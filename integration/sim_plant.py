@@ -143,6 +143,17 @@ class SimPlant(Plant):
         }
 
 
+def status_with_pose(plant: SimPlant) -> dict:
+    """SimPlant.status plus the base frame's pose in the world (``base_position``, and
+    ``base_orientation`` as a quaternion x, y, z, w): what the virtual robot process
+    publishes, so that the controller's side can draw the robot."""
+    import pybullet as pb
+
+    w = plant.world
+    _, orn = pb.getBasePositionAndOrientation(w.robot_id, physicsClientId=w.client)
+    return plant.status() | {"base_position": [float(v) for v in w.base_frame_position()], "base_orientation": [float(v) for v in orn]}
+
+
 class SimPerception(PerceptionSource):
     """The simulator's heightmap, refreshed at the mapping rate of the sensor config."""
 
@@ -158,3 +169,31 @@ class SimPerception(PerceptionSource):
             self._map = self.plant.env.sensors.heightmap(self.plant.env.np_random)
             self._at = t
         return self._map
+
+
+class PoseRecorder:
+    """The simulated robot's pose every ``every`` s of plant time, for a video rendered
+    afterwards (integration.virtual_demo replays it): base position and orientation,
+    flipper angles; written as JSON."""
+
+    def __init__(self, plant: SimPlant, every: float = 0.1) -> None:
+        self.plant, self.every = plant, every
+        self.poses: list[tuple[list[float], list[float], list[float]]] = []
+        self._next = 0.0
+
+    def tick(self) -> None:
+        import pybullet as pb
+
+        if self.plant.time + 1e-9 < self._next:
+            return
+        self._next = self.plant.time + self.every
+        w = self.plant.world
+        pos, orn = pb.getBasePositionAndOrientation(w.robot_id, physicsClientId=w.client)
+        joints = [s[0] for s in pb.getJointStates(w.robot_id, w.flipper_joints, physicsClientId=w.client)]
+        self.poses.append((list(pos), list(orn), [float(q) for q in joints]))
+
+    def write(self, path) -> None:
+        import json
+        from pathlib import Path
+
+        Path(path).write_text(json.dumps({"every_s": self.every, "poses": self.poses}))

@@ -25,17 +25,23 @@ examples:
   flipper deploy --policy sweep --duration 30 --json report.json --log run.asc
 
 exit status: 0 ran and stopped cleanly; 1 the safety supervisor stopped the robot;
-2 bring-up or configuration failed.  Ctrl-C (SIGINT) or SIGTERM ends the run with a
+2 bring-up or configuration failed; 3 the connection to a virtual robot in another process
+was lost (--interface remote; the message says how).  Ctrl-C (SIGINT) or SIGTERM ends the run with a
 controlled stop (tracks ramp down, flippers hold, drives disabled)."""
 
 VIRTUAL_EPILOG = """\
-python-can's `virtual` interface reaches only the process that opened it, so
-`flipper virtual-robot --interface virtual` is only useful for checking that the
-devices start; to run a controller in another process use a kernel bus, e.g.
-  sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0
-  flipper virtual-robot --interface socketcan --channel vcan0 &
-  flipper deploy --interface socketcan --channel vcan0 --no-virtual-robot --policy hold
-`flipper deploy --interface virtual` starts the virtual robot in its own process."""
+The robot serves its bus over loopback only (127.0.0.1; python-can-remote's websocket
+bridge, python-can interface `remote`); a controller in another process connects by
+configuration alone, as it connects to socketcan on the robot:
+  flipper virtual-robot --port 54701 &
+  flipper deploy --interface remote --channel ws://127.0.0.1:54701/ --policy hold --duration 10
+  flipper virtual-robot --plant sim --terrain mixed --seed 3 --port 54701 &   # ends with the episode
+  flipper deploy --interface remote --channel ws://127.0.0.1:54701/ --policy shipped
+With --plant sim the robot also publishes its heightmap and the episode's status over the
+same connection: deploy uses the heightmap and stops at the end of the episode (goal,
+tip-over, stuck); the robot then exits. GET http://127.0.0.1:PORT/status shows the
+drives, the episode and the frames each connection carried.
+--no-serve puts the robot on --interface/--channel instead (e.g. socketcan vcan0)."""
 
 
 def _common_bus_options(p: argparse.ArgumentParser, default_interface: str = "virtual") -> None:
@@ -76,11 +82,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="one record per cycle of states and commands: .mcap (Foxglove's schemas, with every CAN frame; "
                         "docs/deploy.md), .csv or .jsonl")
     d.add_argument("--json", type=Path, metavar="OUT", help="write the run report (timing, bus, safety events) as JSON")
+    d.add_argument("--link-timeout", type=float, default=1.0, metavar="S",
+                   help="with --interface remote: end the run when the virtual robot has sent nothing for this long (default: 1)")
     vr = d.add_mutually_exclusive_group()
     vr.add_argument("--virtual-robot", dest="virtual_robot", action="store_true", default=None,
                     help="start the virtual robot in this process on the same channel (default when --interface virtual)")
     vr.add_argument("--no-virtual-robot", dest="virtual_robot", action="store_false",
-                    help="do not start it: real devices, or a virtual robot in another process on a kernel bus")
+                    help="do not start it: real devices, or a virtual robot in another process (default with --interface remote)")
     d.add_argument("--robot-mode", choices=("realtime", "lockstep"), default="realtime",
                    help="clock of the in-process virtual robot's plant: realtime advances with the wall clock, lockstep one "
                         "cycle per SYNC (default: realtime)")
@@ -96,14 +104,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     d.set_defaults(func=deploy_main)
 
     v = subparsers.add_parser(
-        "virtual-robot", help="start the virtual robot (CiA 402 drives + IMU) on a CAN channel",
-        description="Start six virtual CiA 402 drives and a virtual IMU, backed by the default numpy plant, on a python-can "
-                    "channel, and keep them running until Ctrl-C or --duration.",
+        "virtual-robot", help="serve the virtual robot (CiA 402 drives + IMU) to other processes over loopback",
+        description="Start six virtual CiA 402 drives and a virtual IMU, backed by the numpy plant or the simulator, and serve "
+                    "their CAN bus on 127.0.0.1 until Ctrl-C, --duration or the end of the simulated episode.",
         epilog=VIRTUAL_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     _common_bus_options(v)
+    v.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1; 0 picks a free one and prints it (default: 0)")
+    v.add_argument("--port-file", type=Path, metavar="FILE", help="write the URL to connect to here once serving")
+    v.add_argument("--status-file", type=Path, metavar="FILE", help="write the final status (episode, drives, frames per connection) here as JSON")
+    v.add_argument("--no-serve", dest="serve", action="store_false",
+                   help="no bridge: put the devices on --interface/--channel (a kernel bus such as socketcan vcan0)")
     v.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime",
                    help="plant clock: realtime (wall clock) or lockstep (one cycle per SYNC) (default: realtime)")
-    v.add_argument("--duration", type=float, metavar="S", help="seconds to run (default: until Ctrl-C / SIGTERM)")
+    v.add_argument("--duration", type=float, metavar="S", help="seconds to run (default: until Ctrl-C / SIGTERM, or the episode's end)")
+    v.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="run the devices under SCHED_FIFO priority N (1-99; needs CAP_SYS_NICE), as drives run on processors of their own; 0 keeps normal scheduling (default: 0)")
+    g = v.add_argument_group("plant")
+    g.add_argument("--plant", choices=("numpy", "sim"), default="numpy",
+                   help="numpy: simple joint and track dynamics; sim: the pybullet simulator on a course (default: numpy)")
+    g.add_argument("--terrain", default="mixed", help="with --plant sim: terrain family (default: mixed)")
+    g.add_argument("--difficulty", type=float, nargs=2, default=(0.0, 1.0), metavar=("LOW", "HIGH"), help="with --plant sim: difficulty range (default: 0 1)")
+    g.add_argument("--seed", type=int, default=0, help="with --plant sim: course seed, as in `flipper eval` (default: 0)")
+    g.add_argument("--record", type=Path, metavar="JSON", help="with --plant sim: write the robot's poses every 0.1 s here (to render a video)")
     v.set_defaults(func=virtual_robot_main)
 
 
@@ -165,9 +187,16 @@ def deploy_main(args: argparse.Namespace) -> int:
     duration = args.duration if args.duration is not None else (10.0 if virtual and config.bus.interface == "virtual" else None)
     stop = threading.Event()
     restore = _stop_on_signals(stop)
+    remote = config.bus.interface == "remote" and not virtual
+    perception = None
+    if remote:  # a virtual robot in another process: its heightmap and its end of run come over the connection
+        from ..hardware.remote import RemotePerception, link, watch_link
+
+        perception = RemotePerception(config.bus.channel)
+        watch_link(config.bus.channel, stop, silent_after=args.link_timeout)
     if args.rt_priority:
         set_realtime_priority(args.rt_priority)
-    plant = perception = None
+    plant = None
     speed = args.speed
     if args.plant == "sim":
         if not virtual:
@@ -190,6 +219,15 @@ def deploy_main(args: argparse.Namespace) -> int:
         return 2
     finally:
         restore()
+    if remote:
+        lk = link(config.bus.channel)
+        if lk.reason:
+            print(f"flipper deploy: {lk.reason}", file=sys.stderr)
+        ep = lk.events.get("status")
+        if ep and ep.get("started"):
+            report["episode"] = ep
+            print(f"course {ep.get('terrain')}: {ep.get('outcome')} after {ep.get('time', 0.0):.1f} s, x = {ep.get('x', 0.0):.2f} of {ep.get('goal_x', 0.0):.2f} m")
+        report["link"] = {"reason": lk.reason, "lost": lk.lost.is_set()}
     if plant is not None:
         st = plant.status()
         report["episode"] = {k: st[k] for k in ("terrain", "difficulty", "x", "goal_x", "goal_reached", "tipped", "stuck", "time")}
@@ -206,6 +244,8 @@ def deploy_main(args: argparse.Namespace) -> int:
           f"({100 * b['load_worst_case']:.1f}% worst-case stuffing)  safety {report['final_safety_state']}")
     for e in report["safety"]["events"]:
         print(f"  safety {e['from']} -> {e['to']}{' [' + e['node'] + ']' if e['node'] else ''}: {e['reason']}")
+    if remote and report["link"]["lost"] and not report.get("episode", {}).get("done"):
+        return 3
     return 0 if report["ok"] else 1
 
 
@@ -231,19 +271,52 @@ def virtual_robot_main(args: argparse.Namespace) -> int:
     except (HardwareError, ValueError, OSError) as exc:
         print(f"flipper virtual-robot: {exc}", file=sys.stderr)
         return 2
-    if config.bus.interface == "virtual":
-        print("note: the virtual interface is in-process only; no other process can reach this robot", file=sys.stderr)
     stop = threading.Event()
     restore = _stop_on_signals(stop)
-    with contextlib.ExitStack() as stack:
-        stack.callback(restore)
-        robot = stack.enter_context(VirtualRobot(config.bus.interface, config.bus.channel, mode=args.mode, config=config))
-        print(f"virtual robot on {config.bus.interface}/{config.bus.channel}: drives "
-              + ", ".join(f"{n}={d.node_id}" for n, d in robot.drives.items()) + f", imu={robot.imu.node_id}; Ctrl-C stops")
-        end = time.monotonic() + args.duration if args.duration is not None else None
-        while not stop.is_set() and (end is None or time.monotonic() < end):
-            stop.wait(0.1)
-        print(f"stopping after {robot.sync_count} SYNCs")
+    if not args.serve:
+        if config.bus.interface == "virtual":
+            print("note: the virtual interface is in-process only; no other process can reach this robot", file=sys.stderr)
+        with contextlib.ExitStack() as stack:
+            stack.callback(restore)
+            robot = stack.enter_context(VirtualRobot(config.bus.interface, config.bus.channel, mode=args.mode, config=config))
+            print(f"virtual robot on {config.bus.interface}/{config.bus.channel}: drives "
+                  + ", ".join(f"{n}={d.node_id}" for n, d in robot.drives.items()) + f", imu={robot.imu.node_id}; Ctrl-C stops")
+            end = time.monotonic() + args.duration if args.duration is not None else None
+            while not stop.is_set() and (end is None or time.monotonic() < end):
+                stop.wait(0.1)
+            print(f"stopping after {robot.sync_count} SYNCs")
+        return 0
+    from ..hardware.timing import set_realtime_priority
+    from ..hardware.virtual.process import serve, write_status
+
+    if args.rt_priority:
+        set_realtime_priority(args.rt_priority)
+
+    kw: dict[str, Any] = {}
+    recorder = None
+    if args.plant == "sim":
+        from ..integration.sim_plant import PoseRecorder, SimPerception, SimPlant, status_with_pose  # the simulator only when asked for
+
+        plant = SimPlant(args.terrain, tuple(args.difficulty), args.seed)
+        kw = {"plant": plant, "perception": SimPerception(plant), "heightmap_period": 1.0 / plant.env.config.sensors.heightmap_hz,
+              "episode": lambda: status_with_pose(plant), "begin_episode": plant.begin_episode}
+        if args.record is not None:
+            recorder = PoseRecorder(plant, every=0.1)
+            kw["on_tick"] = lambda vr: recorder.tick()
+    try:
+        final = serve(config, port=args.port, mode=args.mode, stop=stop, duration=args.duration, port_file=args.port_file,
+                      announce=lambda line: print(line, flush=True), **kw)
+    except OSError as exc:
+        print(f"flipper virtual-robot: cannot serve on 127.0.0.1:{args.port}: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        restore()
+    if recorder is not None:
+        recorder.write(args.record)
+    if args.status_file is not None:
+        write_status(args.status_file, final)
+    ep = final.get("episode")
+    print("virtual robot stopped after %d SYNCs%s" % (final["sync_count"], f"; episode: {ep['outcome']}" if ep else ""), flush=True)
     return 0
 
 
