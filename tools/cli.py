@@ -25,6 +25,8 @@ def _add_demo(sub) -> None:
     p.add_argument("--policy", default="shipped", help="'shipped' (the shipped TD3 policy), 'baseline', or an exported policy folder")
     p.add_argument("--no-video", action="store_true", help="skip the mp4 (rendering is the slowest part)")
     p.add_argument("--sim-only", action="store_true", help="drive the simulator directly instead of through the virtual CAN bus")
+    p.add_argument("--in-process", action="store_true",
+                   help="run the virtual robot in this process on python-can's virtual bus, instead of in a process of its own served on 127.0.0.1")
     p.add_argument("--telemetry", choices=("mcap", "csv"), default="mcap",
                    help="the first course's telemetry: mcap (opens in Foxglove: docs/deploy.md) or csv (default: mcap)")
     p.set_defaults(func=_demo)
@@ -34,7 +36,7 @@ def _demo(args) -> int:
     from ..integration.demo import run_demo
 
     return run_demo(args.out, seed=args.seed, courses=args.courses, policy=args.policy, video=not args.no_video, sim_only=args.sim_only,
-                    telemetry=args.telemetry)
+                    telemetry=args.telemetry, in_process=args.in_process)
 
 
 def _add_train(sub) -> None:
@@ -192,7 +194,7 @@ def _add_bench(sub) -> None:
     s.add_argument("--out", default=None, help="result file (default: benchmarks/sim_throughput.json)")
     s.set_defaults(func=_bench_sim)
     from ..hardware import benchmark as hardware_benchmark
-    from ..integration import agreement, fault_matrix, gc_benchmark
+    from ..integration import agreement, fault_matrix, gc_benchmark, soak, split_benchmark
     from ..policies.learning import learner_benchmark
 
     h = bsub.add_parser("hardware", help="control-loop timing against the virtual robot (60 s at 100 Hz)", description="Period jitter, TPDO-to-RPDO latency and bus load of the deploy loop against the virtual robot in real time.")
@@ -211,7 +213,9 @@ def _add_bench(sub) -> None:
     po.set_defaults(func=_bench_policies)
     for name, module, text in (("agreement", agreement, "simulator-only against over-CAN success on the same seeds"),
                                ("faults", fault_matrix, "the fault-injection matrix over virtual CAN, in real time"),
-                               ("gc", gc_benchmark, "a full garbage collection in the drive loop, with and without timing.freeze_gc")):
+                               ("gc", gc_benchmark, "a full garbage collection in the drive loop, with and without timing.freeze_gc"),
+                               ("split", split_benchmark, "deploy-loop timing with the virtual robot in-process and in its own process"),
+                               ("soak", soak, "an hour of split deploy: memory growth, overruns, frames lost between the processes")):
         q = bsub.add_parser(name, help=text, description=module.__doc__.split("\n\n")[0])
         module.add_arguments(q)
         q.set_defaults(func=lambda args, _run=module.run: _run(args, args.command_line))
