@@ -51,6 +51,9 @@ def nominal_noise(cfg: SensorConfig) -> SensorNoise:
     )
 
 
+_NOISE_DRAWS = 23  # gyro 3, accelerometer 3, orientation 3, encoders 4, flipper velocity 4, torque 4, belt speed 2
+
+
 class SimSensors:
     """Reads a TrackedRobotSim the way the robot's sensors would."""
 
@@ -71,12 +74,16 @@ class SimSensors:
         st = st or w.true_state()
         n = self.noise
         rot = np.array(w.rotation())
+        # All of a reading's noise in one draw: the same values, in the same order, as one
+        # rng.normal(0, sigma, k) per sensor would give (loc + scale * a standard normal).
+        z = rng.standard_normal(_NOISE_DRAWS)
+        g = 0.0 + n.gyro_noise * z[0:3]
         # Body-frame rates and specific force (what an accelerometer reads: a - g).
-        gyro = rot.T @ st.angular_velocity + n.gyro_bias + rng.normal(0.0, n.gyro_noise, 3)
+        gyro = rot.T @ st.angular_velocity + n.gyro_bias + g
         specific = w.linear_acceleration + np.array([0.0, 0.0, GRAVITY])
-        accel = rot.T @ specific + n.accel_bias + rng.normal(0.0, n.accel_noise, 3)
-        rpy = st.rpy + rng.normal(0.0, n.orientation_noise, 3)
-        q = st.flipper_position + rng.normal(0.0, n.encoder_noise, 4)
+        accel = rot.T @ specific + n.accel_bias + (0.0 + n.accel_noise * z[3:6])
+        rpy = st.rpy + (0.0 + n.orientation_noise * z[6:9])
+        q = st.flipper_position + (0.0 + n.encoder_noise * z[9:13])
         q = np.round(q * self._counts_per_rad) / self._counts_per_rad
         return SensorReading(
             time=w.time,
@@ -84,10 +91,10 @@ class SimSensors:
             accel=accel,
             orientation_rpy=rpy,
             flipper_position=q,
-            flipper_velocity=st.flipper_velocity + rng.normal(0.0, n.encoder_noise * 10.0, 4),
-            flipper_torque=st.flipper_torque + rng.normal(0.0, n.torque_noise, 4),
+            flipper_velocity=st.flipper_velocity + (0.0 + (n.encoder_noise * 10.0) * z[13:17]),
+            flipper_torque=st.flipper_torque + (0.0 + n.torque_noise * z[17:21]),
             track_position=np.round(st.track_position * self._track_counts) / self._track_counts,
-            track_velocity=st.track_velocity + rng.normal(0.0, n.track_speed_noise, 2),
+            track_velocity=st.track_velocity + (0.0 + n.track_speed_noise * z[21:23]),
         )
 
     def heightmap(self, rng: np.random.Generator | None = None, st: TrueState | None = None) -> np.ndarray:
