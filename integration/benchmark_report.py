@@ -346,11 +346,33 @@ def render_ray(rec: dict) -> list[str]:
     return lines + [""]
 
 
+def render_split(rec: dict) -> list[str]:
+    res = rec["results"]
+    tgt = res["target"]
+    lines = _head("Split deploy: the virtual robot in its own process", rec,
+                  "The deploy loop at 100 Hz (SweepPolicy, tracks at 0.25 m/s) with the virtual robot in the controller's process "
+                  "(python-can `virtual` bus) and in a process of its own (`flipper virtual-robot`, python-can-remote's websocket "
+                  "bridge on 127.0.0.1, interface `remote`), quiet and beside one busy process (`python -c \"while True: pass\"`); "
+                  "SCHED_FIFO applies to the controller and, split, to the robot process. The load average is the machine's, shared "
+                  f"with other work, around each row. Target: split with one busy process, p99 jitter <= {tgt['jitter_p99_ms']:g} ms "
+                  "and no overrun.")
+    lines += ["| robot | competing load | scheduling | cycles | jitter p99 (ms) | TPDO->RPDO p50 / p99 (ms) | overruns | safety stop | load average | meets target |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in res["rows"]:
+        la = r["load_average"]
+        lines.append(f"| {r['mode']} | {r['load']} | {r['scheduling']} | {r['cycles']} | {r['jitter_p99_ms']:.3f} | "
+                     f"{r['latency_p50_ms']:.3f} / {r['latency_p99_ms']:.3f} | {r['overruns']} | {'no' if r['safety_ok'] else 'yes'} | "
+                     f"{la['start']:.1f} -> {la['end']:.1f} | "
+                     f"{'yes' if r['meets_target'] else 'no'} |")
+    return lines + [""]
+
+
 COMMANDS = {
     "sim_throughput": "flipper bench sim", "learner": "flipper bench learner", "policies": "flipper bench policies",
     "agreement": "flipper bench agreement", "hal_timing": "flipper bench hardware", "fault_matrix": "flipper bench faults",
     "gc_pause": "flipper bench gc",
     "ray": "flipper bench ray",
+    "split": "flipper bench split",
 }
 OPTIONAL = ("ray",)  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray)
 AREAS = tuple(COMMANDS)  # the result files the report reads, in the order it shows them
@@ -376,6 +398,7 @@ def render(root: Path = ROOT, shipped_dir: Path | None = None) -> str:
     lines += render_gc(rec["gc_pause"])
     if "ray" in rec:
         lines += render_ray(rec["ray"])
+    lines += render_split(rec["split"])
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
