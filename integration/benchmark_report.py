@@ -318,6 +318,29 @@ def _fault_counters(r: dict) -> list[str]:
     return out
 
 
+def render_fuzz(rec: dict) -> list[str]:
+    res = rec["results"]
+    exp, got = res["expected"], res["counted"]
+    lines = _head("Frame fuzzing", rec,
+                  f"{res['frames']} random and mutated frames (hypothesis, seed {res['seed']}) in {res['bursts']} bursts, injected from a third "
+                  "bus into the armed controller against the virtual robot (lockstep). Each frame's reaction comes from the protocol table; "
+                  "after every burst the counters must have moved by exactly what its frames call for, with no listener or receive error, "
+                  "and the supervisor armed, or stopped as the frames call for (then faults reset and re-armed).")
+    lines += ["| frames that call for | frames | observed |", "|---|---|---|"]
+    what = {"error_frames": "counting as error frames", "remote_frames": "counting as remote frames", "unknown_id": "counting as unknown ids",
+            "malformed": "counting as malformed (wrong length, impossible NMT state)", "implausible": "counting as implausible TPDOs"}
+    for k, text in what.items():
+        lines.append(f"| {text} | {exp[k]} | {got[k]} counted |")
+    lines.append(f"| being accepted and ignored (SDO answers nobody asked for, OPERATIONAL heartbeats, error-reset EMCYs) | {exp['ignored']} | "
+                 "no stop |")
+    lines.append(f"| a safe stop, FAULT, naming the node (EMCY of an error) | {exp['emcy_stop']} | {res['stops']['emcy']} bursts stopped |")
+    lines.append(f"| a safe stop, QUICK_STOP, naming the node's NMT state (heartbeat not OPERATIONAL) | {exp['nmt_stop']} | "
+                 f"{res['stops']['nmt']} bursts stopped |")
+    lines += ["", f"Listener errors: {res['listener_errors']}; receive errors: {res['receive_errors']}; {res['seconds']:.0f} s. "
+              "Frames by kind: " + ", ".join(f"{k} {v}" for k, v in res["frames_by_kind"].items()) + "."]
+    return lines + [""]
+
+
 def render_gc(rec: dict) -> list[str]:
     res = rec["results"]
     lines = _head("Garbage-collection pause in the drive loop", rec,
@@ -370,11 +393,11 @@ def render_split(rec: dict) -> list[str]:
 COMMANDS = {
     "sim_throughput": "flipper bench sim", "learner": "flipper bench learner", "policies": "flipper bench policies",
     "agreement": "flipper bench agreement", "hal_timing": "flipper bench hardware", "fault_matrix": "flipper bench faults",
-    "gc_pause": "flipper bench gc",
+    "gc_pause": "flipper bench gc", "fuzz": "flipper bench fuzz",
     "ray": "flipper bench ray",
     "split": "flipper bench split",
 }
-OPTIONAL = ("ray",)  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray)
+OPTIONAL = ("ray", "fuzz")  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray), `flipper bench fuzz` the dev extra (hypothesis)
 AREAS = tuple(COMMANDS)  # the result files the report reads, in the order it shows them
 
 
@@ -395,6 +418,8 @@ def render(root: Path = ROOT, shipped_dir: Path | None = None) -> str:
     lines += render_agreement(rec["agreement"])
     lines += render_hal(rec["hal_timing"])
     lines += render_faults(rec["fault_matrix"])
+    if "fuzz" in rec:
+        lines += render_fuzz(rec["fuzz"])
     lines += render_gc(rec["gc_pause"])
     if "ray" in rec:
         lines += render_ray(rec["ray"])

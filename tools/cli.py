@@ -225,6 +225,12 @@ def _add_bench(sub) -> None:
                         description=ray_benchmark.__doc__.split("\n\n")[0])
     ray_benchmark.add_arguments(q)
     q.set_defaults(func=lambda args: ray_benchmark.run(args, args.command_line))
+    from ..integration import fuzz
+
+    q = bsub.add_parser("fuzz", help="random and mutated frames into the running controller: counted, and the expected reaction",
+                        description=fuzz.__doc__.split("\n\n")[0])
+    fuzz.add_arguments(q)
+    q.set_defaults(func=lambda args: fuzz.run(args, args.command_line))
     r = bsub.add_parser("report", help="render BENCHMARKS.md from the results in benchmarks/", description="Renders BENCHMARKS.md from benchmarks/*.json and the shipped policies' training.json and eval_SUITE.json.")
     r.add_argument("--check", action="store_true", help="only compare: exit 1 where BENCHMARKS.md differs from what the results render")
     r.add_argument("--out", default=None, help="the file to write or check (default: BENCHMARKS.md of the checkout)")
