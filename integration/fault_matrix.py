@@ -15,6 +15,9 @@ and the script checks it:
   frame the controller sent and received is in the log file).
 
     flipper bench faults --rt-priority 50   # records benchmarks/fault_matrix.json, CAN logs in out/faults
+
+The crash faults between processes (the virtual robot or the controller killed or frozen,
+the loopback bridge dropped) are integration.crash_faults's scenarios, run after these.
 """
 
 from __future__ import annotations
@@ -247,6 +250,9 @@ def run(args: argparse.Namespace, command: str) -> int:
             r = run_scenario(sc, args.policy, log_dir=logs)
             print(f"{'PASS' if r['passed'] else 'FAIL'}  {sc.name}: {r['message'] or ('goal' if r['success'] else 'no goal')}  {r['checks']}", flush=True)
             results.append(r)
+        from .crash_faults import run_all as crash_faults  # crashes between the controller's and the robot's processes
+
+        results += crash_faults(args.only)
         return {"policy": args.policy, "scheduling": f"SCHED_FIFO {args.rt_priority}" if fifo else "normal scheduling", "onset_s": ONSET,
                 "scenarios": results}
 

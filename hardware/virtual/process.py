@@ -7,6 +7,7 @@ bus the robot publishes, over the same connection (hardware.remote's robot event
 
 * ``heightmap``: the perception source's latest map, at its own rate (a real robot's
   mapping pipeline);
+* ``alive``: every 0.2 s, so that silence means a frozen or dead robot process;
 * ``status``: the plant's episode status (``episode()``, e.g. SimPlant.status) at 20 Hz.
   The episode clock starts when every drive has been enabled.  When the episode is over
   (goal, tip-over, stuck) the status says ``done`` with the outcome; the controller stops
@@ -44,6 +45,7 @@ from .robot import VirtualRobot
 logger = logging.getLogger(__name__)
 
 STATUS_PERIOD = 0.05  # s between status events
+ALIVE_PERIOD = 0.2  # s between alive events
 OUTCOMES = ("goal_reached", "tipped", "stuck")
 
 
@@ -107,7 +109,7 @@ def serve(
         announce(f"virtual robot serving {server.url} (loopback only): drives "
                  + ", ".join(f"{n}={d.node_id}" for n, d in vr.drives.items()) + f", imu={vr.imu.node_id}")
         end = None if duration is None else time.monotonic() + duration
-        next_map = next_status = 0.0
+        next_map = next_status = next_alive = 0.0
         done_at: float | None = None
         while not stop.is_set() and (end is None or time.monotonic() < end):
             now = time.monotonic()
@@ -123,6 +125,11 @@ def serve(
                 if hm is not None:
                     # JSON has no NaN: a missing cell travels as null
                     server.publish("heightmap", {"shape": list(hm.shape), "cells": [None if v != v else round(float(v), 4) for v in hm.ravel()]})
+            if now >= next_alive and server.clients:
+                # The bridge is alive even while the bus is quiet (nodes pre-operational, heartbeats
+                # off): a controller that hears nothing for a while knows this process is frozen.
+                next_alive = now + ALIVE_PERIOD
+                server.publish("alive", {"sync_count": vr.sync_count})
             if on_tick is not None:
                 with lock:
                     on_tick(vr)
