@@ -95,13 +95,14 @@ MAX_SECONDS = 60.0
 
 
 def run_split(spec: str, seed: int, *, can_log: Path | None = None, telemetry: Path | None = None, poses: Path | None = None,
-              max_seconds: float = MAX_SECONDS, scene_plant: SimPlant | None = None) -> dict:
+              max_seconds: float = MAX_SECONDS, scene_plant: SimPlant | None = None, robot_dir: Path | None = None) -> dict:
     """One course with the simulator-backed virtual robot in a process of its own (``flipper
     virtual-robot --plant sim``, served on 127.0.0.1) and the controller here, over interface
     ``remote``.  The robot publishes its heightmap and the episode's status over the
     connection; the run ends when the status says the episode is over.  Returns a record with
     run_over_can's fields; ``poses`` receives the robot's poses (JSON) for the video, and
-    ``scene_plant`` (the same course, built here) gives the MCAP telemetry its scene."""
+    ``scene_plant`` (the same course, built here) gives the MCAP telemetry its scene; the robot
+    process's log and final status go to ``robot_dir`` (default: a temporary folder)."""
     from ..hardware.config import HardwareConfig
     from ..hardware.remote import RemotePerception, link, watch_link
     from ..hardware.timing import RateScheduler, TimingStats
@@ -113,7 +114,7 @@ def run_split(spec: str, seed: int, *, can_log: Path | None = None, telemetry: P
     if poses is not None:
         args += ["--record", str(poses)]
     t_wall = time.perf_counter()
-    with RobotProcess(*args) as robot:
+    with RobotProcess(*args, workdir=robot_dir) as robot:
         first = robot.status()["episode"]
         cfg = HardwareConfig().with_bus(interface="remote", channel=robot.url).validate()
         lk = link(robot.url)
@@ -204,8 +205,8 @@ def demo_over_can(spec: str, out: Path, *, seed: int = 1, courses: int = 3, vide
                 keep["plant"] = here
             pose_file = out / f"course_{k}_poses.json" if (k == 0 and video) else None
             rec = run_split(spec, seed, can_log=out / f"course_{k}.blf" if k == 0 else None, telemetry=tel, poses=pose_file,
-                            scene_plant=here if scene is not None else None)
-            if k == 0:
+                            scene_plant=here if scene is not None else None, robot_dir=out / f"course_{k}_robot")
+            if k == 0 and rec["trace"]:  # no trace: stopped before the episode began
                 plot_episode_trace(rec, out / "demo_trace.png", title=f"{rec['terrain']} over CAN, robot in its own process ({spec}, seed {seed}): "
                                    + ("reached the goal" if rec["success"] else "did not reach the goal"))
                 if pose_file is not None and pose_file.exists():
@@ -220,7 +221,7 @@ def demo_over_can(spec: str, out: Path, *, seed: int = 1, courses: int = 3, vide
             on_cycle=_both(_recorder(poses, every=10) if (k == 0 and video) else None, scene),
             keep_plant=keep if (k == 0 and video) else None,
         )
-        if k == 0:
+        if k == 0 and rec["trace"]:  # no trace: stopped before the episode began
             plot_episode_trace(rec, out / "demo_trace.png", title=f"{rec['terrain']} over CAN ({spec}, seed {seed}): "
                                + ("reached the goal" if rec["success"] else "did not reach the goal"))
             if poses:
