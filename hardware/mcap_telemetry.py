@@ -9,7 +9,9 @@ open, every warning the hardware layer logs (the reasons for stops, EMCYs, bus e
 Two things come from outside the cycle record:
 
 - the CAN frames: a CAN log named with :func:`include_can_log` before the controller opens the
-  telemetry file is read back when both are closed onto /can, each frame at its own time (the log is finished before the telemetry file closes: FlipperController._close);
+  telemetry file is read back onto /can when both are closed, each frame at its own time (the
+  log is finished before the telemetry file closes: FlipperController._close), so the loop
+  pays nothing for them beyond the CAN log itself;
 - the pose and the scene: :func:`recording` returns the writer of a file being written, so a
   caller that knows the robot's pose (the simulator) can add it.  Without one, world -> base_link
   is the IMU's roll and pitch at the origin, so the 3D panel still shows the robot's attitude.
