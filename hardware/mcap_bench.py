@@ -58,20 +58,24 @@ def recorded_run(cycles: int, folder: Path) -> list[dict[str, Any]]:
 
 
 def measure(records: list[dict[str, Any]], rounds: int, folder: Path) -> dict[str, dict[str, float]]:
-    """Per format: median, p99, p99.9 and max of one write (us), close (ms), bytes per 1000 records."""
+    """Per format: median, p99, p99.9 and max of one write and its CPU time (best round) (us),
+    close (ms), bytes per 1000 records."""
     times: dict[str, list[float]] = {f: [] for f in FORMATS}
     medians: dict[str, list[float]] = {f: [] for f in FORMATS}
     closes: dict[str, list[float]] = {f: [] for f in FORMATS}
+    cpu: dict[str, list[float]] = {f: [] for f in FORMATS}  # this thread's CPU time per record: blind to preemption
     sizes: dict[str, int] = {}
     for _ in range(rounds):
         for fmt in FORMATS:  # interleaved, so that a busy spell of the machine hits every format
             path = folder / f"bench{fmt}"
             writer = TelemetryWriter(path)
             one = []
+            c0 = time.thread_time()
             for rec in records:
                 t0 = time.perf_counter()
                 writer.write(rec)
                 one.append(time.perf_counter() - t0)
+            cpu[fmt].append((time.thread_time() - c0) / len(records))
             t0 = time.perf_counter()
             writer.close()
             closes[fmt].append(time.perf_counter() - t0)
@@ -81,7 +85,7 @@ def measure(records: list[dict[str, Any]], rounds: int, folder: Path) -> dict[st
     out = {}
     for fmt in FORMATS:
         t = sorted(times[fmt])
-        out[fmt] = {"median_us": 1e6 * statistics.median(medians[fmt]), "p99_us": 1e6 * t[int(0.99 * (len(t) - 1))],
+        out[fmt] = {"median_us": 1e6 * statistics.median(medians[fmt]), "cpu_us": 1e6 * min(cpu[fmt]), "p99_us": 1e6 * t[int(0.99 * (len(t) - 1))],
                     "p999_us": 1e6 * t[int(0.999 * (len(t) - 1))], "max_us": 1e6 * t[-1],
                     "close_ms": 1e3 * statistics.median(closes[fmt]), "bytes_per_1000_records": 1000 * sizes[fmt] / len(records)}
     return out
@@ -102,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         result = measure(records, args.rounds, folder)
     load = os.getloadavg()
     for fmt, r in result.items():
-        print(f"{fmt:7s} write median {r['median_us']:6.1f} us  p99 {r['p99_us']:7.1f} us  p99.9 {r['p999_us']:7.1f} us  "
+        print(f"{fmt:7s} write median {r['median_us']:6.1f} us  CPU {r['cpu_us']:6.1f} us  p99 {r['p99_us']:7.1f} us  p99.9 {r['p999_us']:7.1f} us  "
               f"max {r['max_us']:8.1f} us  close {r['close_ms']:6.1f} ms  {r['bytes_per_1000_records'] / 1e3:6.1f} kB per 1000 records")
     print(f"{len(records)} records x {args.rounds} rounds; load average {load[0]:.2f} on {os.cpu_count()} CPUs")
     if args.json:
