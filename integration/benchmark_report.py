@@ -359,14 +359,17 @@ def render_ray(rec: dict) -> list[str]:
     lines = _head("Evaluation on Ray", rec,
                   f"{n} episodes of `{res['policy']}` on `{res['suite']}`, run in one process, in {w} local worker processes "
                   f"(`flipper eval --workers {w}`) and as Ray tasks on a local Ray instance of {w} CPUs (`flipper eval --ray local`), "
-                  f"twice: the first run pays for its workers' first imports. Ray's start, {res['ray_start_seconds']:.1f} s, is not counted.")
+                  f"twice: the first run pays for its workers' first imports. Ray's start, {res['ray_start_seconds']:.1f} s, is not counted. "
+                  + _ray_sockets(res["ray_sockets"]))
     lines += ["| how | workers | seconds | episodes/s | records as in one process |", "|---|---|---|---|---|"]
     lines += [f"| {r['how']} | {r['workers']} | {r['seconds']:.1f} | {r['episodes_per_s']:.2f} | {'yes' if r['same_records'] else 'no'} |" for r in res["rows"]]
-    socks = res["ray_sockets"]
-    off = [s for s in socks if not s["loopback"]]
-    lines += ["", f"The Ray instance listened on {len(socks)} sockets ({', '.join(sorted({s['process'] for s in socks}))}): "
-              + ("all on loopback." if not off else f"{len(off)} NOT on loopback: " + ", ".join(f"{s['process']} {s['address']}" for s in off) + ".")]
     return lines + [""]
+
+
+def _ray_sockets(socks: list[dict]) -> str:
+    off = [s for s in socks if not s["loopback"]]
+    where = "all on loopback." if not off else f"{len(off)} NOT on loopback: " + ", ".join(f"{s['process']} {s['address']}" for s in off) + "."
+    return f"The Ray instance listened on {len(socks)} sockets ({', '.join(sorted({s['process'] for s in socks}))}), {where}"
 
 
 def render_split(rec: dict) -> list[str]:

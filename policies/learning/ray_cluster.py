@@ -53,6 +53,19 @@ def import_ray(local: bool) -> Any:
     return ray
 
 
+def on_loopback(address: str) -> bool:
+    """Whether a cluster address (HOST:PORT or ray://HOST:PORT) names this machine's loopback."""
+    import ipaddress
+
+    host = address.split("://", 1)[-1].rsplit(":", 1)[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 @contextlib.contextmanager
 def connect(address: str, num_cpus: int | None = None) -> Iterator[Any]:
     """Ray, started (``local``, with ``num_cpus``, default all cores) or joined (a cluster address),
@@ -64,14 +77,16 @@ def connect(address: str, num_cpus: int | None = None) -> Iterator[Any]:
         raise RayError(f"a cluster sets its own CPUs: num_cpus goes with --ray local only, got --ray {address}")
     if num_cpus is not None and num_cpus < 1:
         raise RayError(f"num_cpus must be >= 1, got {num_cpus}")
-    ray = import_ray(local)
+    ray = import_ray(local or on_loopback(address))  # a cluster on this machine: the driver stays on loopback too
     if ray.is_initialized():
         yield ray
         return
     if local:
         # address="local": a new instance even where RAY_ADDRESS names a cluster.
+        # worker_niceness 0: Ray's default of 15 would run the episodes behind everything else on a shared machine,
+        # where a local worker process (--workers) runs at the caller's priority.
         ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, _node_ip_address="127.0.0.1",
-                 log_to_driver=False, logging_level="warning", configure_logging=True)
+                 log_to_driver=False, logging_level="warning", configure_logging=True, _system_config={"worker_niceness": 0})
     else:
         ray.init(address=address, log_to_driver=False, logging_level="warning")
     try:

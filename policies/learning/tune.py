@@ -38,7 +38,6 @@ import json
 import math
 import re
 import shutil
-import time
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -377,7 +376,8 @@ def tune(sweep: Sweep, out: str | Path, trials: int, storage: str | None = None,
     if rerun:
         log(f"interrupted trials: {', '.join(map(str, rerun))} (marked failed; their values run again)")
     done = len(study.trials)
-    log(f"study {storage}: {done} trials so far, {trials} more")
+    queued = sum(t.state.name == "WAITING" for t in study.get_trials(deepcopy=False))
+    log(f"study {storage}: {done - queued} trials so far, {trials} more")
     specs = [{"sweep": sweep.to_data(), "storage": storage, "out": str(out.resolve()), "sampler_seed": sweep.search.seed + done + k,
               "command": command} for k in range(trials)]
 
@@ -414,7 +414,8 @@ def trials_table(study: Any, sweep: Sweep) -> str:
     lines = [f"| trial | state | {sweep.search.metric} | last step | seconds | " + " | ".join(names) + " |",
              "|---|---|---|---|---|" + "---|" * len(names)]
     for t in study.get_trials(deepcopy=False):
-        seconds = f"{t.duration.total_seconds():.0f}" if t.duration is not None else "-"
+        # A failed trial's end is when it was marked failed (after a kill: at the next start), not when it stopped.
+        seconds = f"{t.duration.total_seconds():.0f}" if t.duration is not None and t.state.name != "FAIL" else "-"
         values = [_fmt(sweep.search.params[n].decode(t.params[n])) if n in t.params else "-" for n in names]
         lines.append(f"| {t.number} | {t.state.name.lower()} | {'-' if t.value is None else _fmt(t.value)} | {_last_step(t) or '-'} | {seconds} | "
                      + " | ".join(values) + " |")

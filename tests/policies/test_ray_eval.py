@@ -36,6 +36,17 @@ def test_ray_is_imported_only_when_a_command_asks_for_it():
     assert out.strip() == "[]"
 
 
+def test_a_bad_ray_address_or_cpu_count_is_refused_before_ray_starts():
+    for address, cpus, message in (("", None, "needs an address"), ("head:6379", 2, "num_cpus goes with --ray local only"),
+                                   ("local", 0, "num_cpus must be >= 1")):
+        with pytest.raises(ray_cluster.RayError, match=message):
+            with ray_cluster.connect(address, cpus):
+                pass
+    # A cluster on this machine keeps the driver on loopback too; another machine's address does not.
+    assert [ray_cluster.on_loopback(a) for a in ("127.0.0.1:6379", "ray://localhost:10001", "ray://[::1]:10001", "head:6379", "ray://10.0.0.2:10001")] \
+        == [True, True, True, False, False]
+
+
 @pytest.mark.slow
 def test_episodes_on_ray_give_the_records_of_a_local_run(local_ray, tmp_path, monkeypatch):
     suite_path = tmp_path / "suite.toml"

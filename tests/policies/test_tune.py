@@ -177,3 +177,19 @@ def test_the_written_config_reads_back_as_its_values():
     data = {"extends": "td3", "a": 1.5e-5, "b": "x \"q\" \\ é", "c": [[64, 64], [1]], "d": True,
             "hyperparams": {"lr": 3e-4, "policy_kwargs": {"net_arch": [8, 8], "ortho_init": False}, "odd.key": {}}}
     assert tomllib.loads(tune.to_toml(data)) == data
+
+
+def test_the_shipped_sweep_loads_and_its_best_config_extends_the_td3_base_by_name(tmp_path):
+    from flipperctl.policies.learning.training import CONFIG_DIR
+
+    sweep = tune.Sweep.load(CONFIG_DIR / "sweeps" / "td3_learning.toml")
+    assert sweep.search.metric == "success_rate" and set(sweep.search.params) == {
+        "hyperparams.learning_rate", "hyperparams.batch_size", "hyperparams.gamma", "hyperparams.action_noise_sigma"}
+    values = {"hyperparams.learning_rate": 3e-4, "hyperparams.batch_size": 512, "hyperparams.gamma": 0.97, "hyperparams.action_noise_sigma": 0.1}
+    path = tmp_path / "best.toml"
+    path.write_text(tune.best_config_text(sweep, values))
+    assert tomllib.loads(path.read_text()) == {"extends": "td3", "hyperparams": {"learning_rate": 3e-4, "batch_size": 512, "gamma": 0.97,
+                                                                                  "action_noise_sigma": 0.1}}
+    config, base = TrainConfig.load(path), TrainConfig.load("td3")
+    assert config.hyperparams == {**base.hyperparams, "learning_rate": 3e-4, "batch_size": 512, "gamma": 0.97, "action_noise_sigma": 0.1}
+    assert {k: v for k, v in config.to_dict().items() if k != "hyperparams"} == {k: v for k, v in base.to_dict().items() if k != "hyperparams"}
