@@ -11,7 +11,9 @@ Lifecycle::
     cleanup()     NMT pre-operational, heartbeats off, bus down
 
 One cycle, PDOs only (never an SDO), as ros2_control's controller manager runs
-read -> update -> write::
+read -> update -> write.  (After a stop for a drive in FAULT whose cause neither an
+EMCY nor TPDO2 told, a thread beside the cycle reads the drive's error code 0x603F by
+SDO: FaultCauseReads.)::
 
     read()         SYNC, wait for the TPDOs it triggers, the drives and the IMU into a
                    CycleSample (with the EMCYs since the last cycle)
