@@ -411,6 +411,8 @@ class FlipperController:
             while time.monotonic() < hold_until or (self.fault_causes.pending() and time.monotonic() < cause_until):
                 self._cycle()
                 self._pace()
+                if not self.realtime and time.monotonic() >= hold_until:
+                    time.sleep(0.002)  # back to back, cycles would only spin while the read waits
             if self.fault_causes.records:
                 self._cycle()  # picks up the last read's answer
             self.supervisor.reset(f"{reason} after {self.supervisor.state.value}")
