@@ -190,6 +190,30 @@ def render_training(shipped: dict[str, Path], learner: dict) -> list[str]:
     return lines + [""]
 
 
+def render_train(rec: dict) -> list[str]:
+    from ..policies.learning.train_benchmark import markdown
+
+    lines = _head("Training rate against env capacity", rec,
+                  "Per config: its vectorised training envs stepped alone with random actions (env capacity), and a training run of "
+                  "the config over whole evaluation intervals, its held-out evaluations included (training). Targets: A2C's training "
+                  "rate at least 0.80 of its env capacity; TD3's time per env step at most 2x that of its envs alone.")
+    return lines + [markdown(rec["results"]), ""]
+
+
+def render_train_curves(rec: dict) -> list[str]:
+    curves = rec["results"]["curves"]
+    lines = _head("Learning curves against wall-clock time", rec,
+                  "Held-out evaluations of training runs against their learning time (wall-clock time since the run started, "
+                  "its own evaluations' time excluded); all runs trained at the same time on the same machine.")
+    lines += [f"![learning curves]({rec['results']['plot']})", "",
+              "| run | envs | networks | seed | learning time (min) | env steps | held-out success | mean progress |", "|---|---|---|---|---|---|---|---|"]
+    for label, c in curves.items():
+        for p in c["points"]:
+            lines.append(f"| {label} | {c['n_envs']} | {'x'.join(map(str, c['net_arch'] or []))} | {c['seed']} | {p['learning_seconds'] / 60:.1f} | "
+                         f"{p['timesteps']} | {100 * p['success_rate']:.0f}% | {p['mean_progress']:.3f} |")
+    return lines + [""]
+
+
 def render_policies(rec: dict, shipped: dict[str, Path], root: Path = ROOT) -> list[str]:
     from ..policies.learning.evaluation import paired_outcomes, success_interval
 
@@ -393,14 +417,16 @@ def render_split(rec: dict) -> list[str]:
     return lines + [""]
 
 
+
 COMMANDS = {
     "sim_throughput": "flipper bench sim", "learner": "flipper bench learner", "policies": "flipper bench policies",
     "agreement": "flipper bench agreement", "hal_timing": "flipper bench hardware", "fault_matrix": "flipper bench faults",
     "gc_pause": "flipper bench gc", "fuzz": "flipper bench fuzz",
+    "train": "flipper bench train", "train_curves": "flipper bench curves",
     "ray": "flipper bench ray",
     "split": "flipper bench split",
 }
-OPTIONAL = ("ray", "fuzz")  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray), `flipper bench fuzz` the dev extra (hypothesis)
+OPTIONAL = ("ray", "fuzz", "train", "train_curves")  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray), `flipper bench fuzz` the dev extra (hypothesis)
 AREAS = tuple(COMMANDS)  # the result files the report reads, in the order it shows them
 
 
@@ -417,6 +443,10 @@ def render(root: Path = ROOT, shipped_dir: Path | None = None) -> str:
              "experiment of their own: docs/ablations/ablations.md.", ""]
     lines += render_sim(rec["sim_throughput"])
     lines += render_training(shipped, rec["learner"])
+    if "train" in rec:
+        lines += render_train(rec["train"])
+    if "train_curves" in rec:
+        lines += render_train_curves(rec["train_curves"])
     lines += render_policies(rec["policies"], shipped, root)
     lines += render_agreement(rec["agreement"])
     lines += render_hal(rec["hal_timing"])

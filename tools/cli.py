@@ -201,6 +201,15 @@ def _add_bench(sub) -> None:
     hardware_benchmark.add_arguments(h)
     h.add_argument("--out", default=None, help="result file (default: benchmarks/hal_timing.json)")
     h.set_defaults(func=_bench_hardware)
+    from ..policies.learning import train_benchmark
+
+    tr = bsub.add_parser("train", help="training rate against the env capacity of each config", description=train_benchmark.__doc__.split("\n\n")[0])
+    train_benchmark.add_arguments(tr)
+    tr.set_defaults(func=_bench_train)
+    cu = bsub.add_parser("curves", help="held-out success against learning time of training runs, in one plot",
+                         description="Learning curves of training runs against wall-clock time (their evaluations' time excluded), as a figure and a result file.")
+    train_benchmark.add_curve_arguments(cu)
+    cu.set_defaults(func=_bench_curves)
     le = bsub.add_parser("learner", help="ms per TD3 gradient step by torch thread count", description=learner_benchmark.__doc__.splitlines()[0])
     learner_benchmark.add_arguments(le)
     le.add_argument("--out", default=None, help="result file (default: benchmarks/learner.json)")
@@ -261,6 +270,22 @@ def _bench_learner(args) -> int:
     from ..policies.learning.learner_benchmark import measure as learner
 
     measure("learner", args.command_line, lambda: learner(args), args.out)
+    return 0
+
+
+def _bench_train(args) -> int:
+    from ..integration.benchmark_report import measure
+    from ..policies.learning.train_benchmark import measure as train_rates
+
+    measure("train", args.command_line, lambda: train_rates(args), args.out)
+    return 0
+
+
+def _bench_curves(args) -> int:
+    from ..integration.benchmark_report import measure
+    from ..policies.learning.train_benchmark import measure_curves
+
+    measure("train_curves", args.command_line, lambda: measure_curves(args), args.out)
     return 0
 
 

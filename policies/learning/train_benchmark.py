@@ -108,3 +108,65 @@ def measure(args: argparse.Namespace) -> list[dict]:
     rows = [measure_config(name, args.periods, args.capacity_seconds) for name in args.config]
     print(markdown(rows))
     return rows
+
+
+# -- learning curves against wall-clock time ------------------------------------------------
+def wall_clock_curve(run_dir: Path) -> dict[str, Any]:
+    """A run's held-out evaluations against its learning time: wall-clock seconds since the run
+    started minus the seconds its own evaluations took (so that how often a config evaluates does
+    not decide its curve)."""
+    meta = json.loads((run_dir / "run.json").read_text())
+    evals = json.loads((run_dir / "evaluations.json").read_text())
+    start = meta.get("started_unix")
+    if start is None:
+        raise ValueError(f"{run_dir / 'run.json'} has no started_unix: the run predates wall-clock curves")
+    points, spent = [], 0.0
+    for e in evals:
+        spent += float(e["eval_seconds"])
+        # wall_time is stamped when an evaluation ends: its own seconds are subtracted with the earlier ones.
+        points.append({"timesteps": int(e["timesteps"]), "learning_seconds": round(float(e["wall_time"]) - start - spent, 1),
+                       "success_rate": float(e["success_rate"]), "mean_progress": round(float(e["mean_progress"]), 4)})
+    cfg = meta["config"]
+    return {"run": str(run_dir), "command": meta.get("command"), "seed": meta["seed"], "n_envs": cfg["n_envs"],
+            "net_arch": cfg["hyperparams"].get("policy_kwargs", {}).get("net_arch"), "points": points}
+
+
+def plot_curves(curves: dict[str, dict], out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for label, c in curves.items():
+        t = [p["learning_seconds"] / 60.0 for p in c["points"]]
+        axes[0].plot(t, [p["mean_progress"] for p in c["points"]], marker="o", label=label)
+        axes[1].plot(t, [p["success_rate"] for p in c["points"]], marker="o", label=label)
+    for ax, what in zip(axes, ("mean progress (fraction of the course)", "success rate")):
+        ax.set_xlabel("learning time (min, evaluations excluded)")
+        ax.set_ylabel(what)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def add_curve_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("runs", nargs="+", metavar="LABEL=RUN_DIR", help="training runs (flipper train --out), each with a label")
+    ap.add_argument("--plot", type=Path, default=Path("benchmarks/train_curves.png"), help="figure (default: benchmarks/train_curves.png)")
+    ap.add_argument("--out", type=Path, default=None, help="result file (default: benchmarks/train_curves.json)")
+
+
+def measure_curves(args: argparse.Namespace) -> dict[str, Any]:
+    curves = {}
+    for item in args.runs:
+        label, sep, path = item.partition("=")
+        if not sep or not label or not path:
+            raise ValueError(f"runs are given as LABEL=RUN_DIR; got {item!r}")
+        curves[label] = wall_clock_curve(Path(path))
+    plot_curves(curves, args.plot)
+    print("\n".join(f"{label}: " + ", ".join(f"{p['learning_seconds'] / 60:.1f} min {p['mean_progress']:.3f}" for p in c["points"]) for label, c in curves.items()))
+    return {"plot": str(args.plot), "curves": curves}

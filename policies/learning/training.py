@@ -340,6 +340,7 @@ def train(
         "config": {k: (v if not callable(v) else str(v)) for k, v in config.__dict__.items()},
         "versions": _versions(),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
+        "started_unix": round(time.time(), 1),  # the evaluations' wall_time counts from here (learning curves against wall-clock time)
     }
     (out / "run.json").write_text(json.dumps(meta, indent=2, default=str))
 
