@@ -543,6 +543,18 @@ class RobotServer:
         self.stop()
 
 
+def robot_status(channel: str, timeout: float = 2.0) -> dict[str, Any] | None:
+    """The robot server's ``GET /status`` (drives, episode, connections), or None if it does not answer."""
+    import urllib.request
+
+    url = loopback_url(channel).replace("ws://", "http://", 1).rstrip("/") + "/status"
+    try:
+        with urllib.request.urlopen(url, timeout=timeout) as r:  # noqa: S310 - loopback only (loopback_url)
+            return json.loads(r.read())
+    except (OSError, ValueError):
+        return None
+
+
 class RemotePerception(PerceptionSource):
     """The heightmap the virtual robot publishes (its ``heightmap`` events)."""
 

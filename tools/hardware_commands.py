@@ -190,10 +190,13 @@ def deploy_main(args: argparse.Namespace) -> int:
     remote = config.bus.interface == "remote" and not virtual
     perception = None
     if remote:  # a virtual robot in another process: its heightmap and its end of run come over the connection
-        from ..hardware.remote import RemotePerception, link, watch_link
+        from ..hardware.remote import RemotePerception, link, robot_status, watch_link
 
         perception = RemotePerception(config.bus.channel)
         watch_link(config.bus.channel, stop, silent_after=args.link_timeout)
+        episode = (robot_status(config.bus.channel) or {}).get("episode")
+        if episode and not args.speed:  # a simulated course: the operator speed of its episode, as in-process
+            args.speed = float(episode.get("speed_command", 0.0))
     if args.rt_priority:
         set_realtime_priority(args.rt_priority)
     plant = None
