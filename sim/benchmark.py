@@ -12,6 +12,8 @@ only there would flatter the ratio.  That figure is reported beside it, as
 ``raw_physics_steps_per_s_at_start``.
 
 ``ratio`` = env steps/s x physics steps per env step / raw physics steps/s.
+``env_steps_per_s_workers`` sums the env steps/s of ``workers`` processes that step one
+env each over the same wall-clock window (as a training run's vectorised envs do).
 ``time_shares`` splits an env step's wall time between its parts with
 perf_counter wrappers (a profiler would inflate the Python parts).
 The command line records the figures in benchmarks/sim_throughput.json.
@@ -140,7 +142,47 @@ def _time_shares(env: FlipperEnv, steps: int, seed: int) -> dict[str, float]:
     return {k: round(v, 3) for k, v in shares.items()}
 
 
-def run(seconds: float = 10.0, terrain: str = "mixed", seed: int = 0, repeats: int = 3) -> dict:
+_barrier = None  # in a worker process of parallel_rates: where the workers meet before measuring
+
+
+def _set_barrier(barrier) -> None:
+    global _barrier
+    _barrier = barrier
+
+
+def _worker_rate(job: tuple[str, float, int]) -> float:
+    """Env steps/s of one env in this process over ``seconds``, once every worker is ready."""
+    terrain, seconds, seed = job
+    env = FlipperEnv(terrain=terrain)
+    try:
+        rng = np.random.default_rng(seed)
+        env.reset(seed=seed)
+        for _ in range(20):  # warm-up: first contacts, compiled kernels
+            env.step(rng.uniform(-0.5, 0.5, 5).astype(np.float32))
+        _barrier.wait()  # every worker measures the same window
+        n, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            _, _, term, trunc, _ = env.step(rng.uniform(-0.5, 0.5, 5).astype(np.float32))
+            n += 1
+            if term or trunc or n % 1200 == 0:
+                env.reset()
+        return n / (time.perf_counter() - t0)
+    finally:
+        env.close()
+
+
+def parallel_rates(workers: int, seconds: float, terrain: str = "mixed", seed: int = 0) -> list[float]:
+    """Env steps/s of each of ``workers`` processes stepping at the same time (resets included)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = multiprocessing.get_context("spawn")
+    jobs = [(terrain, seconds, seed + 1000 * i) for i in range(workers)]
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_set_barrier, initargs=(ctx.Barrier(workers),)) as pool:
+        return list(pool.map(_worker_rate, jobs))
+
+
+def run(seconds: float = 10.0, terrain: str = "mixed", seed: int = 0, repeats: int = 3, workers: int = 2) -> dict:
     """Median of ``repeats`` measurements, each on its own seed's courses."""
     if seconds <= 0 or repeats < 1:
         raise ValueError(f"seconds must be > 0 and repeats >= 1, got seconds={seconds}, repeats={repeats}")
@@ -155,6 +197,7 @@ def run(seconds: float = 10.0, terrain: str = "mixed", seed: int = 0, repeats: i
             raws.append(raw)
             eps += e
         shares = _time_shares(env, 600, seed)
+        per_worker = parallel_rates(workers, seconds, terrain, seed) if workers > 0 else []
         raw = float(np.median(raws))
         rate = float(np.median(envs))
         sub = env.config.physics.substeps
@@ -174,6 +217,9 @@ def run(seconds: float = 10.0, terrain: str = "mixed", seed: int = 0, repeats: i
             "raw_sampling": f"{RAW_STEPS} engine steps every {RAW_EVERY} env steps, state saved and restored",
             "episodes_reset_during_run": eps,
             "time_shares": shares,
+            "workers": workers,
+            "env_steps_per_s_per_worker": [round(r, 1) for r in per_worker],
+            "env_steps_per_s_workers": round(sum(per_worker), 1),
         }
     finally:
         env.close()

@@ -191,6 +191,7 @@ def _add_bench(sub) -> None:
     s.add_argument("--seconds", type=float, default=10.0, help="seconds per measurement (default: 10)")
     s.add_argument("--terrain", default="mixed", help="terrain family (default: mixed)")
     s.add_argument("--repeats", type=int, default=3, help="alternating repeats, the median is reported (default: 3)")
+    s.add_argument("--workers", type=int, default=2, help="processes stepping one env each at the same time, their rates summed; 0: none (default: 2)")
     s.add_argument("--out", default=None, help="result file (default: benchmarks/sim_throughput.json)")
     s.set_defaults(func=_bench_sim)
     from ..hardware import benchmark as hardware_benchmark
@@ -251,7 +252,7 @@ def _bench_sim(args) -> int:
     from ..integration.benchmark_report import measure
     from ..sim.benchmark import run
 
-    res = measure("sim_throughput", args.command_line, lambda: run(seconds=args.seconds, terrain=args.terrain, repeats=args.repeats), args.out)
+    res = measure("sim_throughput", args.command_line, lambda: run(seconds=args.seconds, terrain=args.terrain, repeats=args.repeats, workers=args.workers), args.out)
     for k, v in res.items():
         print(f"{k:32s} {v}")
     return 0

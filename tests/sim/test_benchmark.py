@@ -11,7 +11,7 @@ from flipperctl.sim.tracks import TrackTraction
 
 def test_benchmark_reports_consistent_rates_and_shares_and_unwraps_what_it_timed():
     step, apply = p.stepSimulation, TrackTraction.apply
-    res = benchmark.run(seconds=0.6, repeats=1)
+    res = benchmark.run(seconds=0.6, repeats=1, workers=0)
     for key in ("env_steps_per_s", "raw_physics_steps_per_s", "ratio", "real_time_factor", "raw_physics_steps_per_s_at_start"):
         assert res[key] > 0, key
     sub = res["physics_steps_per_env_step"]
@@ -21,6 +21,11 @@ def test_benchmark_reports_consistent_rates_and_shares_and_unwraps_what_it_timed
     assert all(0.0 < v < 1.0 for k, v in shares.items() if k != "everything else")
     # The timing wrappers are gone afterwards.
     assert p.stepSimulation is step and TrackTraction.apply is apply
+
+
+def test_parallel_workers_each_report_their_own_rate():
+    rates = benchmark.parallel_rates(2, 0.5, terrain="flat")
+    assert len(rates) == 2 and all(r > 0 for r in rates)
 
 
 def test_raw_sample_leaves_the_episode_where_it_was():
