@@ -154,7 +154,9 @@ def test_virtual_robot_process_serves_a_deploy_in_another_process(tmp_path):
     import sys
 
     with RobotProcess() as robot:
-        assert _listening(int(robot.url.rsplit(":", 1)[1].strip("/"))) == [robot.url[5:].rstrip("/")] if shutil.which("ss") else True
+        port = int(robot.url.rstrip("/").rsplit(":", 1)[1])
+        if shutil.which("ss"):
+            assert _listening(port) == [f"127.0.0.1:{port}"]  # the robot process too listens on loopback only
         out = subprocess.run([sys.executable, "-m", "flipperctl.tools.hardware_commands", "deploy", "--interface", "remote",
                               "--channel", robot.url, "--policy", "hold", "--duration", "2", "--json", str(tmp_path / "r.json")],
                              capture_output=True, text=True, timeout=120)
