@@ -21,6 +21,7 @@ import pybullet as p
 from ..robot import DEFAULT_ROBOT, FLIPPER_NAMES, RobotDescription
 from ..robot.urdf import DATA_DIR, generate_urdf, urdf_path
 from .config import PhysicsConfig, TractionConfig
+from .bullet_mesh import create_mesh_shape
 from .terrain import Course
 from .tracks import TractionParams, TrackTraction
 
@@ -30,6 +31,9 @@ TERRAIN_GROUP, ROBOT_GROUP = 1, 2  # collision groups: heightmap rays see the te
 _POSITION_GAINS = [0.4] * 4
 _MAX_COMPOUND = 16
 _VELOCITY_GAINS = [1.0] * 4
+# pybullet keeps every URDF a client loaded, by path, until the client disconnects (about
+# 8 kB each): after this many centre-of-mass files the physics client is connected afresh.
+_URDFS_PER_CLIENT = 100
 
 
 @dataclass
@@ -82,6 +86,7 @@ class TrackedRobotSim:
         self.course: Course | None = None
         self.dynamics = DynamicsSample()
         self._urdf_dir = Path(tempfile.mkdtemp(prefix="flipperctl_urdf_"))
+        self._urdfs_loaded = 0  # centre-of-mass URDFs loaded into this physics client
         self._new_world()
         self._load_robot(DynamicsSample())
         self.time = 0.0
@@ -98,6 +103,10 @@ class TrackedRobotSim:
     def _new_world(self) -> None:
         # A fresh engine state: no contact caches or body ids survive from the last
         # episode, so the same seed replays the same episode exactly.
+        if self._urdfs_loaded >= _URDFS_PER_CLIENT:
+            p.disconnect(physicsClientId=self.client)
+            self.client = p.connect(p.DIRECT)
+            self._urdfs_loaded = 0
         c = self.client
         p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -self.physics.gravity, physicsClientId=c)
@@ -127,6 +136,7 @@ class TrackedRobotSim:
             # resetSimulation), so each offset gets its own file name.
             path = self._urdf_dir / "robot_com_{:+.6f}_{:+.6f}.urdf".format(*dyn.com_offset)
             path.write_text(generate_urdf(self.robot, mesh_dir=str(DATA_DIR) + "/", com_offset=dyn.com_offset))
+            self._urdfs_loaded += 1
         self.robot_id = p.loadURDF(str(path), [0, 0, 1.0], physicsClientId=c)
         if path.parent == self._urdf_dir:
             path.unlink()
@@ -403,7 +413,7 @@ def _build_ray_terrain(course: Course, client: int) -> int:
         vertices += [(np.asarray(b.centre) + rot @ (half * corner)).tolist() for corner in _BOX_CORNERS]
         for a, b1, c1, d in _BOX_FACES:
             indices += [base + a, base + b1, base + c1, base + a, base + c1, base + d]
-    col = p.createCollisionShape(p.GEOM_MESH, vertices=vertices, indices=indices, flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=client)
+    col = create_mesh_shape(vertices, indices, client)  # pybullet's own call keeps the lists alive (sim/bullet_mesh.py)
     tid = p.createMultiBody(0, col, -1, [0, 0, 0], physicsClientId=client)
     p.setCollisionFilterGroupMask(tid, -1, TERRAIN_GROUP, ROBOT_GROUP | TERRAIN_GROUP, physicsClientId=client)
     return tid

@@ -20,11 +20,8 @@ import pytest
 from flipperctl.sim.bullet_mesh import create_mesh_shape
 from flipperctl.sim.env import FlipperEnv
 
-# sim/world.py builds the ray terrain with the plain pybullet call and loads each offset's
-# URDF into the same physics client for the life of the env; these tests pass once it uses
-# sim.bullet_mesh.create_mesh_shape and renews its physics client after a bounded number of
-# offset URDFs (then drop the markers: strict, an unexpected pass fails).
-WORLD_LEAKS = pytest.mark.xfail(strict=True, reason="sim/world.py: ray mesh through plain createCollisionShape; URDF cache per client unbounded")
+# sim/world.py builds the ray terrain through sim.bullet_mesh.create_mesh_shape and renews its
+# physics client after a bounded number of centre-of-mass URDFs: resets keep no memory.
 
 
 def _box_mesh(n: int) -> tuple[list[list[float]], list[int]]:
@@ -76,7 +73,6 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
-@WORLD_LEAKS
 def test_env_resets_keep_no_python_memory():
     with closing(FlipperEnv(terrain="mixed")) as env:
         for seed in range(10):
@@ -94,7 +90,6 @@ def test_env_resets_keep_no_python_memory():
 
 
 @pytest.mark.slow
-@WORLD_LEAKS
 def test_a_thousand_resets_grow_rss_by_less_than_5_mb():
     with closing(FlipperEnv(terrain="mixed")) as env:
         for seed in range(50):  # warm-up: allocator pools, caches of the first episodes
