@@ -163,7 +163,9 @@ def render_sim(rec: dict) -> list[str]:
               f"| env steps/s ({r['control_hz']:.0f} Hz control) | {r['env_steps_per_s']:.0f} |",
               f"| raw pybullet physics steps/s | {r['raw_physics_steps_per_s']:.0f} |",
               f"| ratio (env steps/s x {r['physics_steps_per_env_step']} physics steps per env step / raw) | {r['ratio']:.2f} |",
-              f"| real-time factor | {r['real_time_factor']:.1f} |", "",
+              f"| real-time factor | {r['real_time_factor']:.1f} |",
+              *([f"| env steps/s summed over {r['workers']} processes stepping at the same time | {r['env_steps_per_s_workers']:.0f} "
+                 f"({', '.join(f'{x:.0f}' for x in r['env_steps_per_s_per_worker'])}) |"] if r.get("workers") else []), "",
               "Share of an env step: " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in r["time_shares"].items()) + ".", ""]
     return lines
 
@@ -188,6 +190,17 @@ def render_training(shipped: dict[str, Path], learner: dict) -> list[str]:
               "| networks | torch threads | ms per gradient step |", "|---|---|---|"]
     lines += [f"| {row['width']}x{row['width']} | {row['threads']} | {row['ms_median']:.1f} |" for row in r["rows"]]
     return lines + [""]
+
+
+def render_reset_memory(rec: dict) -> list[str]:
+    r = rec["results"]
+    lines = _head("Memory over episode resets", rec, f"Resident memory of one process over {r['resets']} resets of a {r['terrain']} env "
+                  f"after {r['warmup_resets']} warm-up resets (target: growth below 5 MB).")
+    lines += ["| resets after the warm-up | " + " | ".join(str(k) for k, _ in r["rss_mb_by_reset"]) + " |",
+              "|---|" + "---|" * len(r["rss_mb_by_reset"]),
+              "| RSS (MB) | " + " | ".join(f"{v:.1f}" for _, v in r["rss_mb_by_reset"]) + " |", "",
+              f"Growth: {r['growth_mb']:+.2f} MB.", ""]
+    return lines
 
 
 def render_train(rec: dict) -> list[str]:
@@ -422,11 +435,11 @@ COMMANDS = {
     "sim_throughput": "flipper bench sim", "learner": "flipper bench learner", "policies": "flipper bench policies",
     "agreement": "flipper bench agreement", "hal_timing": "flipper bench hardware", "fault_matrix": "flipper bench faults",
     "gc_pause": "flipper bench gc", "fuzz": "flipper bench fuzz",
-    "train": "flipper bench train", "train_curves": "flipper bench curves",
+    "train": "flipper bench train", "train_curves": "flipper bench curves", "reset_memory": "flipper bench resets",
     "ray": "flipper bench ray",
     "split": "flipper bench split",
 }
-OPTIONAL = ("ray", "fuzz", "train", "train_curves")  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray), `flipper bench fuzz` the dev extra (hypothesis)
+OPTIONAL = ("ray", "fuzz", "train", "train_curves", "reset_memory")  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray), `flipper bench fuzz` the dev extra (hypothesis)
 AREAS = tuple(COMMANDS)  # the result files the report reads, in the order it shows them
 
 
@@ -443,6 +456,8 @@ def render(root: Path = ROOT, shipped_dir: Path | None = None) -> str:
              "experiment of their own: docs/ablations/ablations.md.", ""]
     lines += render_sim(rec["sim_throughput"])
     lines += render_training(shipped, rec["learner"])
+    if "reset_memory" in rec:
+        lines += render_reset_memory(rec["reset_memory"])
     if "train" in rec:
         lines += render_train(rec["train"])
     if "train_curves" in rec:

@@ -21,6 +21,7 @@ The command line records the figures in benchmarks/sim_throughput.json.
 
 from __future__ import annotations
 
+import os
 import time
 from collections import defaultdict
 from contextlib import contextmanager
@@ -224,3 +225,32 @@ def run(seconds: float = 10.0, terrain: str = "mixed", seed: int = 0, repeats: i
     finally:
         env.close()
 
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+
+
+def reset_memory(resets: int = 1000, warmup: int = 50, terrain: str = "mixed", every: int = 100) -> dict:
+    """Resident memory of this process over ``resets`` episode resets after ``warmup`` (Linux /proc)."""
+    import gc
+
+    if resets < 1 or warmup < 0 or every < 1:
+        raise ValueError(f"resets and every must be >= 1 and warmup >= 0; got {resets}, {every}, {warmup}")
+    env = FlipperEnv(terrain=terrain)
+    try:
+        for seed in range(warmup):  # allocator pools, caches of the first episodes
+            env.reset(seed=seed)
+        gc.collect()
+        start = _rss_mb()
+        trace = [(0, round(start, 1))]
+        for k, seed in enumerate(range(warmup, warmup + resets), start=1):
+            env.reset(seed=seed)
+            if k % every == 0 or k == resets:
+                gc.collect()
+                trace.append((k, round(_rss_mb(), 1)))
+        return {"terrain": terrain, "warmup_resets": warmup, "resets": resets, "rss_mb_after_warmup": round(start, 1),
+                "rss_mb_end": trace[-1][1], "growth_mb": round(trace[-1][1] - start, 2), "rss_mb_by_reset": trace}
+    finally:
+        env.close()

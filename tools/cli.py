@@ -194,6 +194,11 @@ def _add_bench(sub) -> None:
     s.add_argument("--workers", type=int, default=2, help="processes stepping one env each at the same time, their rates summed; 0: none (default: 2)")
     s.add_argument("--out", default=None, help="result file (default: benchmarks/sim_throughput.json)")
     s.set_defaults(func=_bench_sim)
+    rs = bsub.add_parser("resets", help="resident memory over many episode resets", description="RSS of one process over N env resets after a warm-up.")
+    rs.add_argument("--resets", type=int, default=1000, help="resets measured after the warm-up (default: 1000)")
+    rs.add_argument("--terrain", default="mixed", help="terrain family (default: mixed)")
+    rs.add_argument("--out", default=None, help="result file (default: benchmarks/reset_memory.json)")
+    rs.set_defaults(func=_bench_resets)
     from ..hardware import benchmark as hardware_benchmark
     from ..integration import agreement, fault_matrix, gc_benchmark, soak, split_benchmark
     from ..policies.learning import learner_benchmark
@@ -271,6 +276,16 @@ def _bench_learner(args) -> int:
     from ..policies.learning.learner_benchmark import measure as learner
 
     measure("learner", args.command_line, lambda: learner(args), args.out)
+    return 0
+
+
+def _bench_resets(args) -> int:
+    from ..integration.benchmark_report import measure
+    from ..sim.benchmark import reset_memory
+
+    res = measure("reset_memory", args.command_line, lambda: reset_memory(args.resets, terrain=args.terrain), args.out)
+    print(f"RSS {res['rss_mb_after_warmup']:.1f} MB after {res['warmup_resets']} resets, {res['rss_mb_end']:.1f} MB after {res['resets']} more: "
+          f"{res['growth_mb']:+.2f} MB")
     return 0
 
 
