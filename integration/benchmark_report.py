@@ -431,6 +431,30 @@ def render_split(rec: dict) -> list[str]:
 
 
 
+def render_soak(rec: dict) -> list[str]:
+    r = rec["results"]
+    lines = _head("Soak of the split deploy", rec,
+                  f"{r['minutes']:g} minutes of the deploy loop at 100 Hz (SweepPolicy, tracks at 0.25 m/s, {r['scheduling']}) against "
+                  "the virtual robot in its own process over the loopback bridge, in one-minute runs back to back (a run keeps 8 bytes "
+                  "per cycle and timing series for its percentiles). Memory growth counts from the end of the "
+                  f"{r['warmup_minutes']:g}-minute warm-up; frames are counted by both ends of the connection. Targets: growth < 5 MB, "
+                  "overruns < 0.1%, no frame lost.")
+    g, f, lost = r["rss_growth_mb"], r["frames"], r["frames_lost"]
+    growth = " / ".join("n/a" if g[k] is None else f"{g[k]:.2f} MB" for k in ("controller_rss", "robot_rss"))
+    stops = "; ".join(f"{e['t_s']:.0f} s: {e['reason']}" for e in r["safety_stops"]) or "none"
+    lines += ["| figure | value | target met |", "|---|---|---|",
+              f"| cycles / overruns | {r['cycles']} / {r['overruns']} ({100 * r['overrun_fraction']:.3f}%) | {'yes' if r['checks']['overruns'] else 'no'} |",
+              f"| memory growth, controller / robot process | {growth} | {'yes' if r['checks']['rss_growth'] else 'no'} |",
+              f"| frames controller -> robot (sent / received) | {f['controller_sent']} / {f['robot_received']} | {'yes' if lost['to_robot'] == 0 else 'no'} |",
+              f"| frames robot -> controller (sent / received) | {f['robot_sent']} / {f['controller_received']} | {'yes' if lost['to_controller'] == 0 else 'no'} |",
+              f"| jitter p99: median / worst minute (ms) | {r['jitter_p99_ms']:.3f} / {r['jitter_p99_worst_ms']:.3f} | |",
+              f"| TPDO->RPDO p99: median / worst minute (ms) | {r['latency_p99_ms']:.3f} / {r['latency_p99_worst_ms']:.3f} | |",
+              f"| jitter max / TPDO->RPDO max over the hour (ms) | {r['jitter_max_ms']:.1f} / {r['latency_max_ms']:.1f} | |",
+              f"| cycles whose TPDOs were not all in within timing.tpdo_wait | {r['tpdo_timeouts']} | |",
+              f"| safety stops (re-armed after each) | {stops} | {'yes' if r['checks']['no_safety_stop'] else 'no'} |"]
+    return lines + [""]
+
+
 COMMANDS = {
     "sim_throughput": "flipper bench sim", "learner": "flipper bench learner", "policies": "flipper bench policies",
     "agreement": "flipper bench agreement", "hal_timing": "flipper bench hardware", "fault_matrix": "flipper bench faults",
@@ -438,6 +462,7 @@ COMMANDS = {
     "train": "flipper bench train", "train_curves": "flipper bench curves", "reset_memory": "flipper bench resets",
     "ray": "flipper bench ray",
     "split": "flipper bench split",
+    "soak": "flipper bench soak --minutes 60",
 }
 OPTIONAL = ("ray", "fuzz", "train", "train_curves", "reset_memory")  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray), `flipper bench fuzz` the dev extra (hypothesis)
 AREAS = tuple(COMMANDS)  # the result files the report reads, in the order it shows them
@@ -472,6 +497,7 @@ def render(root: Path = ROOT, shipped_dir: Path | None = None) -> str:
     if "ray" in rec:
         lines += render_ray(rec["ray"])
     lines += render_split(rec["split"])
+    lines += render_soak(rec["soak"])
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
