@@ -433,25 +433,20 @@ def render_split(rec: dict) -> list[str]:
 
 def render_soak(rec: dict) -> list[str]:
     r = rec["results"]
+    g, f = r["rss_growth_mb"], r["frames"]
+    ok = lambda key: "yes" if r["checks"][key] else "no"  # noqa: E731
+    stops = "; ".join(f"at {e['t_s']:.0f} s: {e['reason']}" for e in r["safety_stops"]) or "none"
     lines = _head("Soak of the split deploy", rec,
-                  f"{r['minutes']:g} minutes of the deploy loop at 100 Hz (SweepPolicy, tracks at 0.25 m/s, {r['scheduling']}) against "
-                  "the virtual robot in its own process over the loopback bridge, in one-minute runs back to back (a run keeps 8 bytes "
-                  "per cycle and timing series for its percentiles). Memory growth counts from the end of the "
-                  f"{r['warmup_minutes']:g}-minute warm-up; frames are counted by both ends of the connection. Targets: growth < 5 MB, "
-                  "overruns < 0.1%, no frame lost.")
-    g, f, lost = r["rss_growth_mb"], r["frames"], r["frames_lost"]
-    growth = " / ".join("n/a" if g[k] is None else f"{g[k]:.2f} MB" for k in ("controller_rss", "robot_rss"))
-    stops = "; ".join(f"{e['t_s']:.0f} s: {e['reason']}" for e in r["safety_stops"]) or "none"
-    lines += ["| figure | value | target met |", "|---|---|---|",
-              f"| cycles / overruns | {r['cycles']} / {r['overruns']} ({100 * r['overrun_fraction']:.3f}%) | {'yes' if r['checks']['overruns'] else 'no'} |",
-              f"| memory growth, controller / robot process | {growth} | {'yes' if r['checks']['rss_growth'] else 'no'} |",
-              f"| frames controller -> robot (sent / received) | {f['controller_sent']} / {f['robot_received']} | {'yes' if lost['to_robot'] == 0 else 'no'} |",
-              f"| frames robot -> controller (sent / received) | {f['robot_sent']} / {f['controller_received']} | {'yes' if lost['to_controller'] == 0 else 'no'} |",
-              f"| jitter p99: median / worst minute (ms) | {r['jitter_p99_ms']:.3f} / {r['jitter_p99_worst_ms']:.3f} | |",
-              f"| TPDO->RPDO p99: median / worst minute (ms) | {r['latency_p99_ms']:.3f} / {r['latency_p99_worst_ms']:.3f} | |",
-              f"| jitter max / TPDO->RPDO max over the hour (ms) | {r['jitter_max_ms']:.1f} / {r['latency_max_ms']:.1f} | |",
-              f"| cycles whose TPDOs were not all in within timing.tpdo_wait | {r['tpdo_timeouts']} | |",
-              f"| safety stops (re-armed after each) | {stops} | {'yes' if r['checks']['no_safety_stop'] else 'no'} |"]
+                  f"{r['minutes']:g} minutes of the split deploy (as above: SweepPolicy, {r['scheduling']}) in one-minute runs back to back "
+                  "(a run keeps 8 bytes per cycle and timing series for its percentiles); memory growth from the end of the "
+                  f"{r['warmup_minutes']:g}-minute warm-up; frames counted by both ends of the bridge. Median minute: jitter p99 "
+                  f"{r['jitter_p99_ms']:.3f} ms, TPDO->RPDO p99 {r['latency_p99_ms']:.2f} ms; worst minute {r['jitter_p99_worst_ms']:.2f} / "
+                  f"{r['latency_p99_worst_ms']:.2f} ms; max {r['jitter_max_ms']:.0f} / {r['latency_max_ms']:.0f} ms. Safety stops (re-armed): {stops}.")
+    lines += ["| target | measured | met |", "|---|---|---|",
+              f"| overruns < 0.1% | {r['overruns']} of {r['cycles']} cycles ({100 * r['overrun_fraction']:.3f}%) | {ok('overruns')} |",
+              f"| memory growth < 5 MB | controller {g['controller_rss']:.2f} MB, robot {g['robot_rss']:.2f} MB | {ok('rss_growth')} |",
+              f"| no frame lost | to the robot {f['controller_sent']} sent / {f['robot_received']} received; back {f['robot_sent']} / "
+              f"{f['controller_received']} | {ok('no_frame_lost')} |"]
     return lines + [""]
 
 
@@ -464,7 +459,7 @@ COMMANDS = {
     "split": "flipper bench split",
     "soak": "flipper bench soak --minutes 60",
 }
-OPTIONAL = ("ray", "fuzz", "train", "train_curves", "reset_memory")  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray), `flipper bench fuzz` the dev extra (hypothesis)
+OPTIONAL = ("ray", "fuzz", "train", "train_curves", "reset_memory", "split", "soak")  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray), `flipper bench fuzz` the dev extra (hypothesis)
 AREAS = tuple(COMMANDS)  # the result files the report reads, in the order it shows them
 
 
@@ -496,8 +491,10 @@ def render(root: Path = ROOT, shipped_dir: Path | None = None) -> str:
     lines += render_gc(rec["gc_pause"])
     if "ray" in rec:
         lines += render_ray(rec["ray"])
-    lines += render_split(rec["split"])
-    lines += render_soak(rec["soak"])
+    if "split" in rec:
+        lines += render_split(rec["split"])
+    if "soak" in rec:
+        lines += render_soak(rec["soak"])
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
