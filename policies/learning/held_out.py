@@ -5,7 +5,7 @@ With several cores its episodes are split over worker processes, one env each, s
 it takes its sequential time divided by the workers.  The workers receive the
 policy network and the observation normaliser as they are at that step, and run
 the same episodes on the same seeds as a sequential evaluation: the records are
-the same, value for value (tested).
+the same, value for value (tested for TD3, and for A2C with gSDE).
 """
 
 from __future__ import annotations
@@ -61,8 +61,22 @@ def _start_worker(env_id: str, env_kwargs: dict) -> None:
     _worker_env = gym.make(env_id, **env_kwargs)
 
 
-def _run_seeds(policy: Any, vec_normalize: Any, seeds: list[int], residual: tuple[float, str | None, bool]) -> list[dict]:
-    act = held_out_policy(policy, vec_normalize, _worker_env, *residual)
+def _policy_state(policy: Any) -> tuple[type, dict, dict]:
+    """What rebuilds an sb3 policy in another process, as sb3's own policy files hold it: its class,
+    constructor arguments and weights (plain tensors: gSDE's noise tensors cannot cross processes)."""
+    return type(policy), policy._get_constructor_parameters(), {k: v.detach().clone() for k, v in policy.state_dict().items()}
+
+
+def _rebuilt_policy(state: tuple[type, dict, dict]) -> Any:
+    cls, params, weights = state
+    policy = cls(**params)
+    policy.load_state_dict(weights)
+    policy.set_training_mode(False)
+    return policy
+
+
+def _run_seeds(state: tuple[type, dict, dict], vec_normalize: Any, seeds: list[int], residual: tuple[float, str | None, bool]) -> list[dict]:
+    act = held_out_policy(_rebuilt_policy(state), vec_normalize, _worker_env, *residual)
     return [run_episode(_worker_env, act, s) for s in seeds]
 
 
@@ -80,7 +94,8 @@ class EvalWorkers:
         """The records of ``seeds`` in order, the episodes run by the workers in contiguous chunks."""
         size = -(-len(seeds) // self.workers)
         chunks = [seeds[i : i + size] for i in range(0, len(seeds), size)]
-        futures = [self._pool.submit(_run_seeds, model.policy, vec_normalize, chunk, self.residual) for chunk in chunks]
+        state = _policy_state(model.policy)
+        futures = [self._pool.submit(_run_seeds, state, vec_normalize, chunk, self.residual) for chunk in chunks]
         return [rec for f in futures for rec in f.result()]
 
     def close(self) -> None:
