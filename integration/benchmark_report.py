@@ -217,13 +217,13 @@ def render_train_curves(rec: dict) -> list[str]:
     curves = rec["results"]["curves"]
     lines = _head("Learning curves against wall-clock time", rec,
                   "Held-out evaluations of training runs against their learning time (wall-clock time since the run started, "
-                  "its own evaluations' time excluded); all runs trained at the same time on the same machine.")
+                  "its own evaluations' time excluded); the runs trained at the same time on the same machine.")
     lines += [f"![learning curves]({rec['results']['plot']})", "",
-              "| run | envs | networks | seed | learning time (min) | env steps | held-out success | mean progress |", "|---|---|---|---|---|---|---|---|"]
+              "| run | envs | networks | seed | env steps | held-out mean progress at learning time (min) |", "|---|---|---|---|---|---|"]
     for label, c in curves.items():
-        for p in c["points"]:
-            lines.append(f"| {label} | {c['n_envs']} | {'x'.join(map(str, c['net_arch'] or []))} | {c['seed']} | {p['learning_seconds'] / 60:.1f} | "
-                         f"{p['timesteps']} | {100 * p['success_rate']:.0f}% | {p['mean_progress']:.3f} |")
+        pts = c["points"]
+        curve = ", ".join(f"{p['mean_progress']:.2f} at {p['learning_seconds'] / 60:.0f}" for p in pts)
+        lines.append(f"| {label} | {c['n_envs']} | {'x'.join(map(str, c['net_arch'] or []))} | {c['seed']} | {pts[-1]['timesteps']} | {curve} |")
     return lines + [""]
 
 

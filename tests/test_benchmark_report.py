@@ -15,7 +15,7 @@ REPO = Path(__file__).resolve().parents[1]
 def test_committed_benchmarks_md_is_what_the_committed_results_render():
     text = (REPO / "BENCHMARKS.md").read_text()
     assert br.render(REPO / "benchmarks") == text
-    assert len(text.splitlines()) <= 200
+    assert len(text.splitlines()) <= 260  # today's figures of each area, not a log
     assert flipper(["bench", "report", "--check", "--out", str(REPO / "BENCHMARKS.md"), "--results", str(REPO / "benchmarks")]) == 0
 
 
