@@ -70,9 +70,10 @@ def test_deploy_loop_writes_mcap_with_foxglove_schemas_and_every_frame(robot, ma
     cmd = [m for topic, _, _, m in msgs if topic == "/flipper_command"]
     assert len(cmd[-1]["setpoint"]) == 4 and cmd[-1]["torque_limit"] > 0
     assert sum(c["policy_step"] for c in cmd) == ctl.policy_steps
-    times = {topic: [t for tp, _, t, _ in msgs if tp == topic] for topic in ("/imu", "/can")}
-    assert times["/can"][0] < times["/imu"][0] < times["/imu"][-1] < times["/can"][-1]  # bring-up frames before, shut-down after
-    assert all(b > a for a, b in zip(times["/imu"], times["/imu"][1:]))
+    imu = [t / 1e9 for tp, _, t, _ in msgs if tp == "/imu"]
+    frame_times = sorted(t for t, _ in frames)  # each frame's own time (a /can message holds a window of them)
+    assert frame_times[0] < imu[0] < imu[-1] < frame_times[-1]  # bring-up frames before, shut-down after
+    assert all(b > a for a, b in zip(imu, imu[1:]))
 
     # Safety: the state changes of the run (disarmed -> armed -> disarmed) are on /safety.
     lines = [m.message for topic, _, _, m in msgs if topic == "/safety"]
