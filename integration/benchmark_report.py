@@ -474,27 +474,13 @@ def render(root: Path = ROOT, shipped_dir: Path | None = None) -> str:
              "`flipper bench report --check` fails where this file and the results differ. Each table names the command that "
              "measures it. The reward and randomisation ablations are a documented "
              "experiment of their own: docs/ablations/ablations.md.", ""]
-    lines += render_sim(rec["sim_throughput"])
-    lines += render_training(shipped, rec["learner"])
-    if "reset_memory" in rec:
-        lines += render_reset_memory(rec["reset_memory"])
-    if "train" in rec:
-        lines += render_train(rec["train"])
-    if "train_curves" in rec:
-        lines += render_train_curves(rec["train_curves"])
-    lines += render_policies(rec["policies"], shipped, root)
-    lines += render_agreement(rec["agreement"])
-    lines += render_hal(rec["hal_timing"])
-    lines += render_faults(rec["fault_matrix"])
-    if "fuzz" in rec:
-        lines += render_fuzz(rec["fuzz"])
-    lines += render_gc(rec["gc_pause"])
-    if "ray" in rec:
-        lines += render_ray(rec["ray"])
-    if "split" in rec:
-        lines += render_split(rec["split"])
-    if "soak" in rec:
-        lines += render_soak(rec["soak"])
+    sections = [("sim_throughput", render_sim), ("learner", lambda r: render_training(shipped, r)), ("reset_memory", render_reset_memory),
+                ("train", render_train), ("train_curves", render_train_curves), ("policies", lambda r: render_policies(r, shipped, root)),
+                ("agreement", render_agreement), ("hal_timing", render_hal), ("fault_matrix", render_faults), ("fuzz", render_fuzz),
+                ("gc_pause", render_gc), ("ray", render_ray), ("split", render_split), ("soak", render_soak)]
+    for area, render_area in sections:
+        if area in rec:  # an OPTIONAL area without its result file is left out
+            lines += render_area(rec[area])
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
