@@ -58,7 +58,7 @@ import can
 import numpy as np
 
 from ..onboard.estimation import StateEstimator
-from ..onboard.operator import HeadingHoldOperator
+from ..onboard.operator import HeadingHoldOperator, Operator
 from ..onboard.state import EstimatedState, SensorReading
 from ..onboard.trajectory import FlipperTrajectory
 from ..robot import FLIPPER_NAMES, TRACK_NAMES
@@ -165,7 +165,7 @@ class Lifecycle(str, Enum):
 class FlipperController:
     """See the module docstring.  ``policy`` defaults to :class:`HoldPolicy`;
     ``speed`` is the operator's forward speed (m/s, heading hold as in the
-    simulator); ``realtime=False`` runs cycles back to back (lockstep tests)."""
+    simulator), unless ``operator`` (an excitation routine's, say) drives the tracks; ``realtime=False`` runs cycles back to back (lockstep tests)."""
 
     def __init__(
         self,
@@ -175,6 +175,7 @@ class FlipperController:
         perception: PerceptionSource | None = None,
         speed: float = 0.0,
         heading_gain: float = 2.0,
+        operator: Operator | None = None,
         can_log: str | Path | None = None,
         telemetry: str | Path | None = None,
         realtime: bool = True,
@@ -198,7 +199,7 @@ class FlipperController:
         self.perception = perception or (NoPerception() if self.policy.blind else FlatPerception(self.policy.heightmap_spec, self.robot))
         self.estimator = StateEstimator(self.control_dt, self.robot)
         self.trajectory = FlipperTrajectory(t.period, self.robot)
-        self.operator = HeadingHoldOperator(speed, heading_gain, robot=self.robot)
+        self.operator: Operator = operator if operator is not None else HeadingHoldOperator(speed, heading_gain, robot=self.robot)
         self.supervisor = SafetySupervisor(config)
         self.fault_causes = FaultCauseReads(min(CAUSE_TRY_TIMEOUT, t.sdo_timeout))
         self.realtime = realtime

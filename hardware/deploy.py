@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import HardwareConfig
+from ..onboard.operator import Operator
 from .controller import FlipperController
 from .perception import PerceptionSource
 from ..policies.runtime.interface import Policy
@@ -38,6 +39,7 @@ def deploy(
     perception: PerceptionSource | None = None,
     stop: threading.Event | None = None,
     realtime: bool = True,
+    operator: Operator | None = None,
 ) -> dict[str, Any]:
     """Run ``policy`` on the robot named by ``config.bus`` for ``duration`` s (or until
     ``stop`` is set).  ``virtual_robot`` (default: the bus is ``virtual``) starts
@@ -51,7 +53,7 @@ def deploy(
     with contextlib.ExitStack() as stack:
         if virtual_robot:
             stack.enter_context(VirtualRobot(config.bus.interface, config.bus.channel, plant, mode=robot_mode, config=config))
-        ctl = FlipperController(config, policy, perception=perception, speed=speed, can_log=can_log, telemetry=telemetry, realtime=realtime)
+        ctl = FlipperController(config, policy, perception=perception, speed=speed, operator=operator, can_log=can_log, telemetry=telemetry, realtime=realtime)
         stack.callback(ctl.cleanup)
         ctl.configure()
         ctl.activate()

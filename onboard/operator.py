@@ -8,8 +8,19 @@ this, so that the tracks are driven the same way in both.
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 from ..robot import DEFAULT_ROBOT, RobotDescription
+
+
+class Operator(Protocol):
+    """What commands the tracks: the forward speed the policy is told, and the belt speeds."""
+
+    speed: float
+
+    def track_speeds(self, yaw: float) -> tuple[float, float]:
+        """Left and right belt speed commands (m/s) given the measured yaw (rad)."""
+        ...
 
 
 class HeadingHoldOperator:

@@ -19,7 +19,23 @@ from ..onboard.observation import HeightmapSpec
 from ..onboard.schema import Checked, ConfigError, build, load, setting
 from ..robot import DEFAULT_ROBOT, RobotDescription
 
-__all__ = ["ConfigError", "EnvConfig", "TERRAIN_FAMILIES"]
+__all__ = ["ConfigError", "EnvConfig", "PLANTS_DIR", "TERRAIN_FAMILIES", "plant_file"]
+
+# Plant files: EnvConfig fragments that describe one robot (its dynamics and sensors) rather
+# than a training distribution; `flipper identify` writes them, sim/plants/ ships a few.
+PLANTS_DIR = Path(__file__).resolve().parent / "plants"
+
+
+def plant_file(name_or_path: str | Path) -> Path:
+    """A plant file by path, or a shipped plant by name (``shifted`` is sim/plants/shifted.toml)."""
+    path = Path(name_or_path)
+    if path.exists() or path.suffix:
+        return path
+    shipped = PLANTS_DIR / f"{path.name}.toml"
+    if shipped.exists():
+        return shipped
+    names = ", ".join(sorted(p.stem for p in PLANTS_DIR.glob("*.toml")))
+    raise ConfigError(f"{name_or_path}: no such plant file and no shipped plant of that name (shipped: {names})")
 
 TERRAIN_FAMILIES = (
     "flat",
@@ -134,6 +150,8 @@ NON_NEGATIVE_TERMS = ("latency", "control_jitter", "imu_noise", "imu_bias", "enc
 class RandomizationConfig(Checked):
     enabled: bool = True
     terms: dict[str, tuple[float, float]] = setting(factory=lambda: dict(DEFAULT_RANDOMIZATION), keys=DEFAULT_RANDOMIZATION, ordered=True)
+    # m: where the "com" term's x and y offsets are centred (an identified plant's centre of mass).
+    com_centre: tuple[float, float] = setting((0.0, 0.0), low=-0.1, high=0.1, length=2)
 
     def relations(self) -> None:
         for name, (low, high) in self.terms.items():

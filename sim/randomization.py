@@ -116,4 +116,7 @@ def sample_episode(config: RandomizationConfig, sensors: SensorConfig, rng: np.r
         return s
     for name in DEFAULT_RANDOMIZATION:  # fixed order: the same seed gives the same draws
         s.values[name] = TERMS[name].sample(s, rng, config.terms.get(name, DEFAULT_RANDOMIZATION[name]))
+    if config.com_centre != (0.0, 0.0):
+        cx, cy = config.com_centre
+        s.dynamics.com_offset = (round(s.dynamics.com_offset[0] + cx, 3), round(s.dynamics.com_offset[1] + cy, 3))
     return s

@@ -200,7 +200,7 @@ def _add_bench(sub) -> None:
     rs.add_argument("--out", default=None, help="result file (default: benchmarks/reset_memory.json)")
     rs.set_defaults(func=_bench_resets)
     from ..hardware import benchmark as hardware_benchmark
-    from ..integration import agreement, fault_matrix, gc_benchmark, soak, split_benchmark
+    from ..integration import agreement, fault_matrix, gc_benchmark, identification_benchmark, soak, split_benchmark
     from ..policies.learning import learner_benchmark
 
     h = bsub.add_parser("hardware", help="control-loop timing against the virtual robot (60 s at 100 Hz)", description="Period jitter, TPDO-to-RPDO latency and bus load of the deploy loop against the virtual robot in real time.")
@@ -230,7 +230,8 @@ def _add_bench(sub) -> None:
                                ("faults", fault_matrix, "the fault-injection matrix over virtual CAN, in real time"),
                                ("gc", gc_benchmark, "a full garbage collection in the drive loop, with and without timing.freeze_gc"),
                                ("split", split_benchmark, "deploy-loop timing with the virtual robot in-process and in its own process"),
-                               ("soak", soak, "an hour of split deploy: memory growth, overruns, frames lost between the processes")):
+                               ("soak", soak, "an hour of split deploy: memory growth, overruns, frames lost between the processes"),
+                               ("identify", identification_benchmark, "the identification routine on plants outside the training ranges: fitted against true parameters")):
         q = bsub.add_parser(name, help=text, description=module.__doc__.split("\n\n")[0])
         module.add_arguments(q)
         q.set_defaults(func=lambda args, _run=module.run: _run(args, args.command_line))

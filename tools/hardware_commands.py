@@ -71,6 +71,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "on all flippers), baseline, baseline-belly-push (the hand-made rules) or a shipped policy "
                         "(shipped, shipped-td3, ...) (default: hold)")
     _common_bus_options(d)
+    d.add_argument("--routine", choices=("identify",), default=None,
+                   help="run a scripted excitation routine instead of a policy (identify: the routine `flipper identify` fits; "
+                        "flat ground, about 2 x 2 m free, under two minutes)")
     d.add_argument("--duration", type=float, metavar="S",
                    help="seconds to run; default: until Ctrl-C / SIGTERM (10 s with the in-process virtual robot)")
     d.add_argument("--speed", type=float, default=0.0, metavar="M/S",
@@ -101,6 +104,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument("--terrain", default="mixed", help="with --plant sim: terrain family (default: mixed)")
     g.add_argument("--difficulty", type=float, nargs=2, default=(0.0, 1.0), metavar=("LOW", "HIGH"), help="with --plant sim: difficulty range (default: 0 1)")
     g.add_argument("--seed", type=int, default=0, help="with --plant sim: course seed, as in `flipper eval` (default: 0)")
+    g.add_argument("--plant-file", metavar="TOML", help="with --plant sim: the plant's dynamics and sensors (a plant file, or a shipped plant by name: nominal, shifted, ...)")
     d.set_defaults(func=deploy_main)
 
     v = subparsers.add_parser(
@@ -177,9 +181,18 @@ def deploy_main(args: argparse.Namespace) -> int:
     from ..hardware.timing import set_realtime_priority
 
     _logging(args.verbose)
+    operator = None
     try:
         config = _config(args)
-        policy = load_policy_arg(args.policy)
+        if args.routine:
+            from ..policies.runtime.routines import RoutineOperator, RoutinePolicy, duration as routine_duration, routine
+
+            steps = routine(args.routine)
+            policy, operator = RoutinePolicy(steps), RoutineOperator(steps)
+            if args.duration is None:
+                args.duration = routine_duration(steps) + 2.0
+        else:
+            policy = load_policy_arg(args.policy)
     except (HardwareError, ValueError, OSError) as exc:
         print(f"flipper deploy: {exc}", file=sys.stderr)
         return 2
@@ -207,14 +220,24 @@ def deploy_main(args: argparse.Namespace) -> int:
             return 2
         from ..integration.sim_plant import SimPerception, SimPlant  # the simulator only when asked for
 
-        plant = SimPlant(args.terrain, tuple(args.difficulty), args.seed)
+        plant_config = None
+        if args.plant_file:
+            from ..integration.identification import IdentificationError, load_plant
+
+            try:
+                plant_config = load_plant(args.plant_file)
+            except (IdentificationError, ValueError) as exc:
+                print(f"flipper deploy: {exc}", file=sys.stderr)
+                return 2
+        plant = SimPlant(args.terrain, tuple(args.difficulty), args.seed, config=plant_config)
         perception = SimPerception(plant)
         speed = speed or plant.info["speed_command"]
         duration = args.duration if args.duration is not None else 90.0
-        _watch_episode(plant, stop)
+        if not args.routine:  # a routine stands still on purpose: it is no stuck episode
+            _watch_episode(plant, stop)
     try:
         with can_log_for(args.telemetry, args.log) as can_log:  # an MCAP file takes its frames from the CAN log
-            report = deploy(config, policy, duration=duration, speed=speed, can_log=can_log, telemetry=args.telemetry,
+            report = deploy(config, policy, duration=duration, speed=speed, operator=operator, can_log=can_log, telemetry=args.telemetry,
                             virtual_robot=virtual, robot_mode=args.robot_mode, stop=stop, plant=plant, perception=perception)
         report["can_log"] = str(args.log) if args.log else None
     except HardwareError as exc:
