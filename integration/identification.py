@@ -46,7 +46,8 @@ from ..onboard.config import CYCLE_HZ
 from ..onboard.estimation import GRAVITY
 from ..policies.runtime.routines import IDENTIFY, Segment, segment_times
 from ..robot import DEFAULT_ROBOT, RobotDescription
-from ..sim.config import DEFAULT_RANDOMIZATION, ConfigError, EnvConfig, SensorConfig, plant_file
+from ..sim import config as sim_config
+from ..sim.config import DEFAULT_RANDOMIZATION, ConfigError, EnvConfig, SensorConfig
 from ..sim.terrain import build_course
 from ..sim.world import DynamicsSample, TrackedRobotSim
 
@@ -528,15 +529,10 @@ def identify(path: str | Path, robot: RobotDescription = DEFAULT_ROBOT) -> Ident
 def load_plant(path: str | Path) -> dict[str, Any]:
     """A plant file (an EnvConfig TOML fragment; a path or a shipped plant's name) as the dict
     FlipperEnv takes, checked."""
-    import tomllib
-
     try:
-        path = plant_file(path)
-        data = tomllib.loads(path.read_text())
-    except (OSError, ConfigError, tomllib.TOMLDecodeError) as exc:
+        return sim_config.load_plant(path)
+    except (OSError, ConfigError) as exc:
         raise IdentificationError(f"{path}: cannot read the plant file: {exc}") from exc
-    EnvConfig.load(path)  # a bad field stops here with its name and the file's
-    return data
 
 
 def record_routine(plant: str | Path | dict[str, Any], telemetry: str | Path, seed: int = 0) -> dict[str, Any]:

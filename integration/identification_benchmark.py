@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from .benchmark_report import measure
-from ..sim.config import ConfigError, plant_file
+from ..sim.config import plant_file
 from .identification import identify, record_routine
 
 DEFAULT_PLANTS = ("nominal", "shifted", "heavy_slippery", "light_weak_slow")
@@ -43,7 +43,7 @@ def run(args: argparse.Namespace, command: str) -> int:
     for name in args.plants:
         try:
             plant_file(name)
-        except ConfigError as exc:
+        except FileNotFoundError as exc:
             raise SystemExit(f"error: {exc}") from None
     measure("identification", command, lambda: measure_plants(tuple(args.plants), args.seed), args.out)
     return 0

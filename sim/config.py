@@ -16,10 +16,10 @@ from pathlib import Path
 
 from ..onboard.config import CONTROL_HZ, CYCLE_HZ
 from ..onboard.observation import HeightmapSpec
-from ..onboard.schema import Checked, ConfigError, build, load, setting
+from ..onboard.schema import Checked, ConfigError, build, load, named_file, read_toml, setting
 from ..robot import DEFAULT_ROBOT, RobotDescription
 
-__all__ = ["ConfigError", "EnvConfig", "PLANTS_DIR", "TERRAIN_FAMILIES", "plant_file"]
+__all__ = ["ConfigError", "EnvConfig", "PLANTS_DIR", "TERRAIN_FAMILIES", "load_plant", "plant_file"]
 
 # Plant files: EnvConfig fragments that describe one robot (its dynamics and sensors) rather
 # than a training distribution; `flipper identify` writes them, sim/plants/ ships a few.
@@ -28,14 +28,16 @@ PLANTS_DIR = Path(__file__).resolve().parent / "plants"
 
 def plant_file(name_or_path: str | Path) -> Path:
     """A plant file by path, or a shipped plant by name (``shifted`` is sim/plants/shifted.toml)."""
-    path = Path(name_or_path)
-    if path.exists() or path.suffix:
-        return path
-    shipped = PLANTS_DIR / f"{path.name}.toml"
-    if shipped.exists():
-        return shipped
-    names = ", ".join(sorted(p.stem for p in PLANTS_DIR.glob("*.toml")))
-    raise ConfigError(f"{name_or_path}: no such plant file and no shipped plant of that name (shipped: {names})")
+    return named_file(name_or_path, PLANTS_DIR, "plant")
+
+
+def load_plant(name_or_path: str | Path) -> dict:
+    """A plant file's EnvConfig overrides as plain data (what ``config=`` of FlipperEnv and a
+    suite entry's ``config`` take), checked: a bad field stops with its name and the file's."""
+    path = plant_file(name_or_path)
+    data = read_toml(path)
+    EnvConfig.load(path)
+    return data
 
 TERRAIN_FAMILIES = (
     "flat",

@@ -54,6 +54,8 @@ def _add_train(sub) -> None:
                    help="stop at this environment step, where a run's wall-time limit stopped it (reproduces that run's final model exactly)")
     p.add_argument("--n-envs", type=int, default=None, help="parallel environments (default: the config's)")
     p.add_argument("--no-randomization", action="store_true", help="train with domain randomisation off")
+    p.add_argument("--plant", default=None, metavar="PLANT", help="train (and pick checkpoints) on a plant file's dynamics and sensors, laid over the "
+                   "config's: `flipper identify`'s output centres the randomisation on the identified robot; or a shipped plant's name (sim/plants)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
 
@@ -70,6 +72,10 @@ def _train(args) -> int:
         cfg.n_envs = args.n_envs
     if args.no_randomization:
         cfg.env_kwargs = dict(cfg.env_kwargs, randomize=False)
+    if args.plant:
+        from ..onboard.schema import merge
+
+        cfg.env_kwargs = dict(cfg.env_kwargs, config=merge(cfg.env_kwargs.get("config") or {}, _plant_or_exit(args.plant)))
     summary = train(
         cfg,
         args.out,
@@ -86,12 +92,24 @@ def _train(args) -> int:
     return 0
 
 
+def _plant_or_exit(plant: str) -> dict:
+    """The plant file's config, or the command's exit with what is wrong with it."""
+    from ..sim.config import load_plant
+
+    try:
+        return load_plant(plant)
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"error: --plant {plant}: {exc}") from None
+
+
 def _add_eval(sub) -> None:
     p = sub.add_parser("eval", help="evaluate a policy (or the baseline) on a suite of terrains", description="Runs the episodes a suite file describes and writes per-episode records and a summary.")
     p.add_argument("--policy", required=True, help="an exported policy folder, 'baseline', 'baseline-belly-push', or 'shipped-td3' / 'shipped-a2c' / 'shipped-td3-ensemble'")
     p.add_argument("--suite", default="nominal", help="suite TOML file or a shipped suite name: nominal, hard, shifted (default: nominal)")
     p.add_argument("--episodes", type=int, default=None, help="episodes per suite entry (default: the suite's)")
     p.add_argument("--seed", type=int, default=None, help="first seed (default: the suite's held-out seeds)")
+    p.add_argument("--plant", default=None, metavar="PLANT", help="run every episode of the suite on this plant: a plant file "
+                   "(`flipper identify` writes one) or a shipped plant's name (sim/plants), laid over each entry's config")
     p.add_argument("--json", dest="json_out", default=None, help="write records and summary to this JSON file")
     p.add_argument("--markdown", default=None, help="write a markdown table to this file")
     p.add_argument("--plots", default=None, help="folder for plots (success by terrain and difficulty, episode traces)")
@@ -327,13 +345,15 @@ def _add_drive(sub) -> None:
     p.add_argument("--policy", default="baseline", help="'baseline', 'baseline-belly-push', 'shipped-td3', 'shipped-a2c', 'shipped-td3-ensemble' or an exported policy folder")
     p.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
     p.add_argument("--video", default=None, help="write an mp4 of the episode here")
+    p.add_argument("--plant", default=None, metavar="PLANT", help="the robot's dynamics and sensors from a plant file (`flipper identify` writes one) or a shipped plant (sim/plants)")
     p.set_defaults(func=_drive)
 
 
 def _drive(args) -> int:
     from ..policies.learning.evaluation import drive_once
 
-    rec = drive_once(args.policy, args.terrain, args.difficulty, args.seed, args.video)
+    config = _plant_or_exit(args.plant) if args.plant else None
+    rec = drive_once(args.policy, args.terrain, args.difficulty, args.seed, args.video, config=config)
     print(json.dumps({k: v for k, v in rec.items() if k != "trace"}, indent=2))
     return 0
 

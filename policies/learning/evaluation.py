@@ -27,7 +27,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from .suites import SUITE_DIR, load_suite  # noqa: F401  (the suite files, read and checked there)
+from .suites import SUITE_DIR, load_suite, on_plant  # noqa: F401  (the suite files, read and checked there)
 
 Policy = Callable[[np.ndarray], np.ndarray]
 RESIDUAL_SATURATED = 0.9  # |network output| above this counts as pinned at the residual's bound
@@ -376,6 +376,11 @@ def main_eval(args) -> int:
     from .plots import plot_episode_trace, plot_success
 
     suite = load_suite(args.suite)
+    if getattr(args, "plant", None):
+        try:
+            suite = on_plant(suite, args.plant)
+        except (OSError, ValueError) as exc:
+            raise SystemExit(f"error: --plant {args.plant}: {exc}") from None
     video = {int(v) for v in args.video.split(",")} if args.video else set()
     plots = Path(args.plots) if args.plots else None
     if plots:
@@ -401,10 +406,11 @@ def main_eval(args) -> int:
     return 0
 
 
-def drive_once(policy_spec: str, terrain: str, difficulty: float, seed: int, video: str | None = None) -> dict:
+def drive_once(policy_spec: str, terrain: str, difficulty: float, seed: int, video: str | None = None, config: dict | None = None) -> dict:
+    """One episode of ``policy_spec`` on ``terrain`` (its EnvConfig overrides ``config``), with its trace."""
     import flipperctl.sim  # noqa: F401
 
-    env = make_eval_env(terrain, (difficulty, difficulty), render=bool(video))
+    env = make_eval_env(terrain, (difficulty, difficulty), config, render=bool(video))
     try:
         policy = resolve_policy(policy_spec, env)
         rec = run_episode(env, policy, seed, trace=True)

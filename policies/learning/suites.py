@@ -11,6 +11,7 @@ A suite names terrains, difficulty ranges, environment overrides and seeds::
     terrain = "stairs_up"
     difficulty = [0.3, 0.6]
     name = "stairs_heavy"  # results are by entry name (default: the terrain)
+    plant = "shifted"      # a plant file or a shipped plant (sim/plants): its config under the entry's
     [entry.config.randomization.terms]   # any EnvConfig overrides (sim.config)
     mass = [1.2, 1.2]
 
@@ -27,8 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ...onboard.schema import Checked, ConfigError, build, check, extends_finder, named_file, origin, read_layers, setting
-from ...sim.config import TERRAIN_FAMILIES, EnvConfig
+from ...onboard.schema import Checked, ConfigError, build, check, extends_finder, merge, named_file, origin, read_layers, setting
+from ...sim.config import TERRAIN_FAMILIES, EnvConfig, load_plant
 
 SUITE_DIR = Path(__file__).resolve().parent.parent / "suites"
 DIFFICULTY = {"low": 0.0, "high": 1.0, "ordered": True}
@@ -42,13 +43,25 @@ class SuiteEntry(Checked):
     difficulty: tuple[float, float] | None = setting(None, **DIFFICULTY)  # None: the suite's
     name: str | None = None  # None: the terrain's name
     episodes: int | None = setting(None, low=1)  # None: the suite's
+    plant: str | None = None  # a plant file or a shipped plant's name; its config under ``config``
     config: dict[str, Any] = field(default_factory=dict)  # EnvConfig overrides for this entry's episodes
 
     def relations(self) -> None:
+        if self.plant is not None:
+            try:
+                load_plant(self.plant)
+            except FileNotFoundError as exc:
+                raise ConfigError("plant", str(exc)) from None
+            except ConfigError as exc:
+                raise ConfigError("plant", str(exc)) from None
         try:
-            EnvConfig.from_dict(self.config)
+            EnvConfig.from_dict(self.env_config())
         except ConfigError as exc:
             raise exc.within("config") from None
+
+    def env_config(self) -> dict[str, Any]:
+        """The EnvConfig overrides of this entry's episodes: its plant's, then its own."""
+        return merge(load_plant(self.plant), self.config) if self.plant is not None else self.config
 
 
 @dataclass
@@ -69,7 +82,7 @@ class Suite(Checked):
         """The suite as evaluation uses it: every entry with its name, difficulty and config filled in."""
         entries = []
         for e in self.entry:
-            row = {"terrain": e.terrain, "difficulty": list(e.difficulty or self.difficulty), "config": e.config, "name": e.name or e.terrain}
+            row = {"terrain": e.terrain, "difficulty": list(e.difficulty or self.difficulty), "config": e.env_config(), "name": e.name or e.terrain}
             if e.episodes is not None:
                 row["episodes"] = e.episodes
             entries.append(row)
@@ -104,3 +117,11 @@ def read_suite(name_or_path: str | Path) -> Suite:
 def load_suite(name_or_path: str | Path) -> dict:
     """A suite as plain data (Suite.to_dict) from a file or a name in policies/suites/."""
     return read_suite(name_or_path).to_dict()
+
+
+def on_plant(suite: dict, plant: str | Path) -> dict:
+    """``suite`` (load_suite's plain data) with every entry's episodes on ``plant`` (a plant file
+    or a shipped plant's name): the plant's config laid over each entry's."""
+    over = load_plant(plant)
+    entries = [dict(e, config=merge(e["config"], over)) for e in suite["entry"]]
+    return dict(suite, name=f"{suite['name']}@{Path(plant).stem}", entry=entries, plant=str(plant))

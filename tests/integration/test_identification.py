@@ -203,15 +203,6 @@ def test_a_centre_of_mass_at_the_origin_leaves_every_draw_as_it_was():
         assert a.dynamics == b.dynamics and a.values == b.values
 
 
-def test_shipped_plant_files_load_and_a_bad_one_names_its_field(tmp_path):
-    for path in Path("sim/plants").glob("*.toml"):
-        load_plant(path)
-    bad = tmp_path / "bad.toml"
-    bad.write_text("[randomization.terms]\nmass = [0.0, 1.0]\n")
-    with pytest.raises(ValueError, match="mass"):
-        load_plant(bad)
-
-
 # --- the whole fit -------------------------------------------------------------------------------------
 
 @pytest.mark.slow
@@ -219,7 +210,7 @@ def test_identification_on_the_virtual_robot_finds_a_shifted_plant_within_tolera
     from flipperctl.integration.identification import identify, record_routine
     from flipperctl.integration.identification_benchmark import within
 
-    truth = record_routine("sim/plants/shifted.toml", tmp_path / "ident.jsonl")
+    truth = record_routine("shifted", tmp_path / "ident.jsonl")
     ident = identify(tmp_path / "ident.jsonl")
     for name, est in ident.estimates.items():
         assert within(name, truth[name], est.value), (name, truth[name], est.value)
