@@ -591,6 +591,7 @@ class FlipperController:
             flipper_position=np.array([s.position for s in fl]), flipper_velocity=np.array([s.velocity for s in fl]),
             flipper_torque=np.array([s.torque for s in fl]),
             track_position=np.array([s.position for s in tr]), track_velocity=np.array([s.velocity for s in tr]),
+            track_torque=np.array([s.torque for s in tr]),
         )
         emcy = []
         for d in self.devices:
@@ -750,7 +751,7 @@ class FlipperController:
             "drive_states": "|".join(samples[n].state for n in (*FLIPPER_NAMES, *TRACK_NAMES)),
             "q": r.flipper_position, "dq": r.flipper_velocity, "tau": r.flipper_torque,
             "q_setpoint": self.setpoint, "q_target": self.trajectory.target, "torque_limit": self.torque_limit_sent,
-            "track_position": r.track_position, "track_velocity": r.track_velocity, "track_command": self.track_command,
+            "track_position": r.track_position, "track_velocity": r.track_velocity, "track_torque": r.track_torque, "track_command": self.track_command,
             "gyro": r.gyro, "accel": r.accel, "rpy": r.orientation_rpy,
             "roll_estimate": self.estimate.roll, "pitch_estimate": self.estimate.pitch,
             "action": self.action, "policy_step": step.due, "invalid_action": step.invalid or "",

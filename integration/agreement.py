@@ -4,7 +4,8 @@ For each seed, the same course, randomisation and start pose are driven twice:
 once by `flipper eval`'s episode runner straight in the simulator, once through
 the hardware layer over the virtual CAN bus on the simulator-backed robot
 (lockstep).  Prints both success rates, the per-seed disagreements and the
-sim-to-real gap on the `shifted` plant; records them in benchmarks/agreement.json.
+sim-to-real gap on each plant outside the training ranges (shifted, heavy_slippery,
+light_weak_slow), paired by seed with the nominal plant; records them in benchmarks/agreement.json.
 
     flipper bench agreement --seeds 30 --workers 1
 """
@@ -87,7 +88,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--policy", default="shipped", help="'shipped', 'baseline' or an exported policy folder (default: shipped)")
     ap.add_argument("--seeds", type=int, default=30, help="seeds per suite (default: 30)")
     ap.add_argument("--first-seed", type=int, default=20000, help="first seed (default: nominal's held-out seeds)")
-    ap.add_argument("--suites", nargs="+", default=["nominal", "shifted"])
+    ap.add_argument("--suites", nargs="+", default=["nominal", "shifted", "heavy_slippery", "light_weak_slow"],
+                    help="suites whose first entry's seeds are driven (default: nominal and the three plants outside the training ranges)")
     ap.add_argument("--workers", type=int, default=1, help="processes per suite (default: 1)")
     ap.add_argument("--out", default=str(ROOT / "agreement.json"), help="result file (default: benchmarks/agreement.json)")
 

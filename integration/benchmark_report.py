@@ -274,7 +274,8 @@ def render_agreement(rec: dict) -> list[str]:
                   "Each seed driven twice: by the evaluation's episode runner in the simulator, and through the hardware layer over "
                   "the virtual CAN bus on the simulator-backed robot (lockstep), with its own sensor-noise stream. As a control, "
                   "the simulator drives each seed again with another noise stream: the seeds that flip on noise alone. "
-                  "`shifted` is the stand-in for the real robot.")
+                  "`shifted`, `heavy_slippery` and `light_weak_slow` are plants outside the training ranges in different directions "
+                  "(sim/plants): stand-ins for real robots that differ from the model.")
     lines += ["| plant | policy | seeds | simulator only | over CAN | difference | seeds that disagree | simulator, other noise | flip on noise alone | safety stops over CAN |",
               "|---|---|---|---|---|---|---|---|---|---|"]
     for r in res:
@@ -287,16 +288,39 @@ def render_agreement(rec: dict) -> list[str]:
         if name in SHIPPED:
             lines.append(f"Policy `{name}`: policies/shipped/{SHIPPED[name]}.")
     nominal = next((r for r in res if r["suite"].startswith("nominal")), None)
-    shifted = next((r for r in res if r["suite"] == "shifted"), None)
-    gap = paired_gap(nominal, shifted) if nominal and shifted else None
-    if gap:
-        lines.append(f"Sim-to-real gap, paired by seed (a seed draws the same course on both plants): over CAN {gap['can_lost']} seeds reach the goal "
-                     f"on the nominal plant and fail on the shifted one, {gap['can_gained']} the reverse; in the simulator alone "
-                     f"{gap['sim_lost']} and {gap['sim_gained']} (of {gap['seeds']}).")
+    for other in (r for r in res if nominal is not None and r is not nominal):
+        gap = paired_gap(nominal, other)
+        if gap:
+            lines.append(f"`{other['suite']}` against `{nominal['suite']}`, paired by seed (a seed draws the same course on both plants): over CAN "
+                         f"{gap['can_lost']} seeds reach the goal on the nominal plant and fail on this one, {gap['can_gained']} the reverse; "
+                         f"in the simulator alone {gap['sim_lost']} and {gap['sim_gained']} (of {gap['seeds']}).")
     disagree = [f"{r['suite']} {d['seed']} ({'simulator' if d['sim_success'] else 'over CAN'} only)" for r in res for d in r["disagreements"]]
     if disagree:
         lines.append("Seeds that disagree: " + ", ".join(disagree) + ".")
     return lines + [""]
+
+
+def render_identification(rec: dict) -> list[str]:
+    out = rec["results"]
+    res, tolerance = out["plants"], out["tolerance"]
+    lines = _head("Identification on the virtual robot", rec,
+                  "The identification routine (82 s) on the virtual robot over the virtual CAN bus, each plant file of sim/plants "
+                  "behind its drives; `flipper identify` fits the log. Each cell: fitted value (its standard deviation), true value; "
+                  "a cross where the fit misses by more than the tolerance ("
+                  + ", ".join(f"{k} {v[1]:g}{' m' if k.startswith('com') else ' s' if k == 'latency' else ''}{'' if v[0] == 'absolute' else ' relative'}"
+                             for k, v in tolerance.items()) + ").")
+    names = list(res[0]["parameters"])
+    lines += ["| plant | " + " | ".join(names) + " | fit time | replays |", "|---|" + "---|" * (len(names) + 2)]
+    for r in res:
+        cells = [f"{v['value']:.3f} ({v['std']:.3f}), {v['truth']:.3f}{'' if v['within'] else ' ✗'}" for v in (r["parameters"][n] for n in names)]
+        lines.append(f"| {r['plant']} | " + " | ".join(cells) + f" | {r['identify_s']:.0f} s | {r['replays']} |")
+    channels = list(res[0]["residual_fitted"])
+    lines += ["", "Residual, RMS of replay minus log, nominal model -> fitted model (noise level): " + "; ".join(
+        f"{c} ({res[0]['noise_floor'][c]:.3f}): " + ", ".join(f"{r['plant']} {r['residual_nominal'][c]:.3f} -> {r['residual_fitted'][c]:.3f}" for r in res)
+        for c in channels) + "."]
+    lines += ["", f"{out['within']} of {out['parameters']} fitted values within tolerance. IMU biases: largest error {max(r['gyro_bias_error'] for r in res):.4f} rad/s (gyro), "
+              f"{max(r['accel_bias_error'] for r in res):.3f} m/s^2 (accelerometer). Method and limits: docs/identification.md.", ""]
+    return lines
 
 
 def render_hal(rec: dict) -> list[str]:
@@ -452,7 +476,7 @@ def render_soak(rec: dict) -> list[str]:
 
 COMMANDS = {
     "sim_throughput": "flipper bench sim", "learner": "flipper bench learner", "policies": "flipper bench policies",
-    "agreement": "flipper bench agreement", "hal_timing": "flipper bench hardware", "fault_matrix": "flipper bench faults",
+    "agreement": "flipper bench agreement", "identification": "flipper bench identify", "hal_timing": "flipper bench hardware", "fault_matrix": "flipper bench faults",
     "gc_pause": "flipper bench gc", "fuzz": "flipper bench fuzz",
     "train": "flipper bench train", "train_curves": "flipper bench curves", "reset_memory": "flipper bench resets",
     "ray": "flipper bench ray",
@@ -476,7 +500,7 @@ def render(root: Path = ROOT, shipped_dir: Path | None = None) -> str:
              "experiment of their own: docs/ablations/ablations.md.", ""]
     sections = [("sim_throughput", render_sim), ("learner", lambda r: render_training(shipped, r)), ("reset_memory", render_reset_memory),
                 ("train", render_train), ("train_curves", render_train_curves), ("policies", lambda r: render_policies(r, shipped, root)),
-                ("agreement", render_agreement), ("hal_timing", render_hal), ("fault_matrix", render_faults), ("fuzz", render_fuzz),
+                ("agreement", render_agreement), ("identification", render_identification), ("hal_timing", render_hal), ("fault_matrix", render_faults), ("fuzz", render_fuzz),
                 ("gc_pause", render_gc), ("ray", render_ray), ("split", render_split), ("soak", render_soak)]
     for area, render_area in sections:
         if area in rec:  # an OPTIONAL area without its result file is left out

@@ -13,7 +13,7 @@ IMU biases and noise      still                       means and spreads of the r
 flipper torque scale      press                       the torque at which the pressed flippers stall
 actuation latency         sweep                       the replay's delay that best fits the flipper angles
 mass, centre of mass      lift, lift_front, lift_rear the replay's holding torques (Gauss-Newton)
-ground friction           drive, turn                 the replay's yaw rate and pitch (1-D search)
+ground friction           turn                        the replay's belt torques turning on the spot (secant)
 ========================  ==========================  ========================================
 
 Each fitted value comes with a standard deviation: the spread of the means for the
@@ -58,7 +58,7 @@ class IdentificationError(ValueError):
 
 # Telemetry columns a routine log must have (hardware.controller's record).
 _VECTORS = {"q": 4, "tau": 4, "q_setpoint": 4, "track_command": 2, "track_velocity": 2, "track_position": 2,
-            "gyro": 3, "accel": 3, "rpy": 3}
+            "track_torque": 2, "gyro": 3, "accel": 3, "rpy": 3}
 
 
 @dataclass
@@ -185,7 +185,7 @@ class Replay:
 
     def run(self, params: PlantParameters, start: int, stop: int) -> dict[str, np.ndarray]:
         """Rows ``start`` to ``stop`` replayed from rest at the logged flipper angles of ``start``;
-        returns the simulated, noiseless q, tau, gyro, rpy, track_velocity for those rows."""
+        returns the simulated, noiseless q, tau, gyro, rpy, track_velocity, track_torque for those rows."""
         log, w = self.log, self.world
         dyn = params.dynamics()
         if self._loaded is None or dyn.com_offset != self._loaded.com_offset:
@@ -197,7 +197,7 @@ class Replay:
         latency_steps = max(0, int(round(params.latency / self.dt)) - 1)  # the deploy loop's own cycle is in the log
         queue: deque = deque([(log.q[start], np.zeros(4), float(log.torque_limit[start]), np.zeros(2))] * latency_steps)
         n = stop - start
-        out = {k: np.empty((n, m)) for k, m in (("q", 4), ("tau", 4), ("gyro", 3), ("rpy", 3), ("track_velocity", 2))}
+        out = {k: np.empty((n, m)) for k, m in (("q", 4), ("tau", 4), ("gyro", 3), ("rpy", 3), ("track_velocity", 2), ("track_torque", 2))}
         prev = log.q_setpoint[max(start - 1, 0)]
         for i in range(n):
             k = start + i - 1  # the plant steps at SYNC k on the set-points written in cycle k - 1
@@ -216,6 +216,7 @@ class Replay:
             out["gyro"][i] = rot.T @ st.angular_velocity
             out["rpy"][i] = st.rpy
             out["track_velocity"][i] = st.track_velocity
+            out["track_torque"][i] = st.track_torque
         self.replays += 1
         return out
 
@@ -353,13 +354,14 @@ def fit_latency(log: RoutineLog, replay: Replay, params: PlantParameters, steps:
 
 
 _GN_STEPS = {"mass": 0.05, "com_x": 0.01, "com_y": 0.01, "ground_friction": 0.05}
-FRICTION_GRID = (0.4, 1.6, 0.1)  # scale: low, high, step of the friction search
 _GN_TRUST = {"mass": 0.1, "com_x": 0.015, "com_y": 0.015, "ground_friction": 0.15}
 _GN_BOUNDS = {"mass": (0.5, 2.0), "com_x": (-0.1, 0.1), "com_y": (-0.1, 0.1), "ground_friction": (0.4, 1.6)}
 
 
 FEATURE_STD = 0.5  # N m: replays at the true parameters differ from the log's holding torques by about this much
 LIFTS = ("lift", "lift_front", "lift_rear")
+TURN_CHANNEL = "belt torque means (turn), N m"
+TURN_TORQUE_STD = 0.05  # N m: replays of one turn from different start poses differ by about this much
 
 
 class _HoldingTorques:
@@ -446,13 +448,7 @@ def _gauss_newton(res: _HoldingTorques, p: PlantParameters, names: tuple[str, ..
 
 def fit_body(log: RoutineLog, replay: Replay, params: PlantParameters) -> tuple[PlantParameters, dict[str, Estimate]]:
     """Mass and centre of mass by Gauss-Newton on the settled holding torques (lifted robot,
-    pressed flippers), ground friction by a grid search on them, then the mass and centre of
-    mass again at that friction.
-
-    Friction acts by thresholds: whether a tip slides as the pressed flippers lift one end, so
-    its misfit has plateaus and two sides that defeat derivatives and bisection; the grid's
-    best point is refined by a parabola, and the spread of the points that fit about as well
-    gives its standard deviation."""
+    pressed flippers) at ``params``' ground friction."""
     holds = _HoldingTorques(log, replay, LIFTS + ("press",), ((SETTLED, 1.0),))
     lifted = [i for i, (a, _) in enumerate(holds.rows) if any(a0 <= a < b0 for a0, b0 in log.window(LIFTS))]
     p = PlantParameters(**params.__dict__)
@@ -460,32 +456,57 @@ def fit_body(log: RoutineLog, replay: Replay, params: PlantParameters) -> tuple[
     # scales the start's by the logged over the replayed sum (the fit starts near its basin).
     p.mass = float(np.clip(p.mass * holds.logged[lifted].sum() / holds.simulate(p)[lifted].sum(), *_GN_BOUNDS["mass"]))
     body = ("mass", "com_x", "com_y")
-    x, _ = _gauss_newton(holds, p, body, iterations=2)
-    p = PlantParameters(**{**p.__dict__, **dict(zip(body, x.tolist()))})
-
-    step = FRICTION_GRID[2]
-    grid = np.round(np.arange(FRICTION_GRID[0], FRICTION_GRID[1] + 1e-9, step), 6)
-    residuals = [holds(PlantParameters(**{**p.__dict__, "ground_friction": float(mu)})) for mu in grid]
-    cost = np.array([robust_cost(r) for r in residuals])
-    i = int(np.argmin(cost))
-    mu = float(grid[i])
-    if 0 < i < len(grid) - 1:  # the vertex of the parabola through the best point and its neighbours
-        c0, c1, c2 = cost[i - 1], cost[i], cost[i + 1]
-        if c0 - 2 * c1 + c2 > 0:
-            mu = float(np.clip(mu + 0.5 * step * (c0 - c2) / (c0 - 2 * c1 + c2), grid[i - 1], grid[i + 1]))
-    # Its spread: the grid points whose misfit lies within four times the misfit's noise level
-    # per feature of the best (a profile interval: plateaus of the misfit make it wide).
-    noise = cost[i] / max(1, holds.logged.size - 4)
-    inside = grid[cost <= cost[i] + 4.0 * max(noise, 1e-6)]
-    mu_std = max(0.25 * float(inside.max() - inside.min()), step / math.sqrt(12.0))
-    p.ground_friction = mu
-
-    x, cov = _gauss_newton(holds, p, body, iterations=2)
+    x, cov = _gauss_newton(holds, p, body, iterations=3)
     p = PlantParameters(**{**p.__dict__, **dict(zip(body, x.tolist()))})
     est = {k: Estimate(float(x[i]), float(math.sqrt(max(cov[i, i], 0.0))), "replayed holding torques (lift, press), Gauss-Newton")
            for i, k in enumerate(body)}
-    est["ground_friction"] = Estimate(mu, mu_std, "replayed holding torques (lift, press), grid search")
     return p, est
+
+
+def _turn_torques(log: RoutineLog, tq: np.ndarray, rows: list[tuple[int, int]], offset: int = 0) -> np.ndarray:
+    """Per stretch of ``rows``: the mean belt torque resisting the turn, (right - left) / 2 in
+    the direction the belts turn (N m)."""
+    out = []
+    for a, b in rows:
+        sign = np.sign(np.mean(log.track_command[a:b, 1] - log.track_command[a:b, 0]))
+        out.append(sign * float(np.mean(tq[a - offset:b - offset, 1] - tq[a - offset:b - offset, 0])) / 2.0)
+    return np.array(out)
+
+
+def fit_friction(log: RoutineLog, replay: Replay, params: PlantParameters, iterations: int = 3) -> Estimate:
+    """Ground friction from the belts' torques turning on the spot: there the belts slide
+    sideways over the ground, the torque each motor needs is friction times the weight it
+    carries (the yaw rate is the same at any friction), so the settled torque is close to
+    proportional to the friction scale; secant steps on the replay's make it exact.  Its
+    standard deviation: the spread of the per-stretch ratios (halves of each turn)."""
+    halves = [(a + int(f0 * (b - a)), a + int(f1 * (b - a))) for a, b in log.window("turn") for f0, f1 in ((0.5, 0.75), (0.75, 1.0))]
+    logged = _turn_torques(log, log.track_torque, halves)
+    if not np.all(logged > 0.05):
+        raise IdentificationError(f"{log.path}: the belts' torques do not resist the turns (track_torque reads "
+                                  f"{np.round(logged, 2).tolist()} N m): check the track drives' torque readings")
+    blocks = _blocks(log, ("turn",))
+
+    def simulated(mu: float) -> np.ndarray:
+        p = PlantParameters(**{**params.__dict__, "ground_friction": mu})
+        out = np.empty(len(halves))
+        for s0, s1 in blocks:
+            tq = replay.run(p, s0, s1)["track_torque"]
+            for i, (a, b) in enumerate(halves):
+                if s0 <= a and b <= s1:
+                    out[i] = _turn_torques(log, tq, [(a, b)], offset=s0)[0]
+        return out
+
+    mu, (lo, hi) = params.ground_friction, _GN_BOUNDS["ground_friction"]
+    prev = None
+    for _ in range(iterations):
+        sim = simulated(mu)
+        ratios = mu * logged / sim
+        new = float(np.clip(np.mean(ratios), lo, hi))
+        if prev is not None and abs(new - mu) < 1e-3:
+            break
+        prev, mu = mu, new
+    std = float(np.std(ratios, ddof=1) / math.sqrt(len(ratios))) if len(ratios) > 1 else 0.1
+    return Estimate(mu, max(std, 0.01), "replayed belt torques turning on the spot, secant")
 
 
 def _rms(log: RoutineLog, replay: Replay, p: PlantParameters) -> dict[str, float]:
@@ -497,6 +518,10 @@ def _rms(log: RoutineLog, replay: Replay, p: PlantParameters) -> dict[str, float
     for label, names in (("holding torque means (lift), N m", LIFTS), ("holding torque means (press), N m", ("press",))):
         holds = _HoldingTorques(log, replay, names, ((SETTLED, 1.0),))
         out[label] = float(np.sqrt(np.mean((holds.simulate(p) - holds.logged) ** 2)))
+    halves = _rows(log, "turn")
+    sim = [_turn_torques(log, replay.run(p, s0, s1)["track_torque"], [r for r in halves if s0 <= r[0] and r[1] <= s1], offset=s0)
+           for s0, s1 in _blocks(log, ("turn",))]
+    out[TURN_CHANNEL] = float(np.sqrt(np.mean((np.concatenate(sim) - _turn_torques(log, log.track_torque, halves)) ** 2)))
     return out
 
 
@@ -513,10 +538,15 @@ def identify(path: str | Path, robot: RobotDescription = DEFAULT_ROBOT) -> Ident
         p = PlantParameters(flipper_strength=est["flipper_strength"].value)
         est["latency"] = fit_latency(log, replay, p)
         p.latency = est["latency"].value
+        # Friction at the first guess of the mass, the body at that friction, the friction
+        # again at the fitted mass (the turn's torques carry the weight too).
+        p.ground_friction = fit_friction(log, replay, p, iterations=2).value
         p, body = fit_body(log, replay, p)
         est.update(body)
+        est["ground_friction"] = fit_friction(log, replay, p)
+        p.ground_friction = est["ground_friction"].value
         floor = {"flipper angle (sweep), rad": _SENSORS.flipper_encoder_noise, "holding torque means (lift), N m": FEATURE_STD,
-                 "holding torque means (press), N m": FEATURE_STD}
+                 "holding torque means (press), N m": FEATURE_STD, TURN_CHANNEL: TURN_TORQUE_STD}
         nominal = _rms(log, replay, PlantParameters())
         fitted = _rms(log, replay, p)
     finally:

@@ -28,6 +28,7 @@ class SensorReading:
     flipper_torque: np.ndarray = _zeros(4)  # N m, from the motor currents
     track_position: np.ndarray = _zeros(2)  # m of belt travelled, left and right
     track_velocity: np.ndarray = _zeros(2)  # m/s belt speed reported by the drives
+    track_torque: np.ndarray = _zeros(2)  # N m, from the track motors' currents
 
 
 @dataclass

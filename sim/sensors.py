@@ -95,6 +95,7 @@ class SimSensors:
             flipper_torque=st.flipper_torque + (0.0 + n.torque_noise * z[17:21]),
             track_position=np.round(st.track_position * self._track_counts) / self._track_counts,
             track_velocity=st.track_velocity + (0.0 + n.track_speed_noise * z[21:23]),
+            track_torque=st.track_torque,
         )
 
     def heightmap(self, rng: np.random.Generator | None = None, st: TrueState | None = None) -> np.ndarray:

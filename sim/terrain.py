@@ -252,4 +252,23 @@ def build_course(
         b.floor(EXIT)
     b.course.goal_x = b.course.segments[-1].x_end + GOAL_MARGIN
     b.floor(END_PAD)
+    if family == "flat":
+        b.course.boxes = merge_floors(b.course.boxes)
     return b.course
+
+
+def merge_floors(boxes: list[Box]) -> list[Box]:
+    """Runs of level boxes that abut end to end at one height, each as one box: where two
+    boxes meet, the engine reports contacts on the seam's internal edges, whose normals push
+    the belts sideways and add torque a belt on one surface does not need."""
+    out: list[Box] = []
+    for box in boxes:
+        last = out[-1] if out else None
+        if (last is not None and box.pitch == 0.0 and last.pitch == 0.0
+                and math.isclose(last.centre[0] + last.half_extents[0], box.centre[0] - box.half_extents[0], abs_tol=1e-9)
+                and all(math.isclose(last.centre[i], box.centre[i]) and math.isclose(last.half_extents[i], box.half_extents[i]) for i in (1, 2))):
+            x0, x1 = last.centre[0] - last.half_extents[0], box.centre[0] + box.half_extents[0]
+            out[-1] = Box((0.5 * (x0 + x1), last.centre[1], last.centre[2]), (0.5 * (x1 - x0), last.half_extents[1], last.half_extents[2]))
+        else:
+            out.append(box)
+    return out

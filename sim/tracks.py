@@ -85,6 +85,9 @@ class TrackTraction:
         # The latest per-step diagnostics (used by odometry, rewards and tests).
         self.last_contact_count = 0
         self.last_belt_slip = np.zeros(2)
+        # Along-belt force of the ground on the robot per side (N), positive along the
+        # belt's forward drive: the drive torque is this times the sprocket radius.
+        self.last_belt_force = np.zeros(2)
 
     def set_params(self, params: TractionParams) -> None:
         """Change the contact parameters (domain randomisation does this per episode)."""
@@ -103,6 +106,7 @@ class TrackTraction:
         self._prev = _NO_BRISTLES
         self.last_contact_count = 0
         self.last_belt_slip[:] = 0.0
+        self.last_belt_force[:] = 0.0
 
     def set_track_speeds(self, left: float, right: float) -> None:
         self.track_speed[0] = float(left)
@@ -124,6 +128,7 @@ class TrackTraction:
         if n == 0:
             self._prev = _NO_BRISTLES
             self.last_belt_slip[:] = 0.0
+            self.last_belt_force[:] = 0.0
             return 0
 
         _, base_orn = p.getBasePositionAndOrientation(rid, physicsClientId=c)
@@ -136,7 +141,8 @@ class TrackTraction:
         mu_long, mu_lat = self._mu
         _belt_forces(
             data, self._row_of_link, self._side_of_row, link_states, axes, self._speed_array(), self._stiffness, self._damping,
-            self.dt, mu_long, mu_lat, self._prev, self.match_radius * self.match_radius, forces, bristles, self.last_belt_slip, 2.0,
+            self.dt, mu_long, mu_lat, self._prev, self.match_radius * self.match_radius, forces, bristles, self.last_belt_slip,
+            self.last_belt_force, 2.0,
         )
         self._prev = bristles
         apply_force, wf = p.applyExternalForce, p.WORLD_FRAME
@@ -159,10 +165,12 @@ _c_pow = types.ExternalFunction("pow", types.float64(types.float64, types.float6
 
 @njit(cache=True)
 def _belt_forces(data, row_of_link, side_of_row, link_states, axes, speed, stiffness, damping, dt, mu_long, mu_lat,
-                 prev, match_r2, forces, bristles, belt_slip, two):  # pragma: no cover - compiled
+                 prev, match_r2, forces, bristles, belt_slip, belt_force, two):  # pragma: no cover - compiled
     """Belt forces at each contact (module docstring), into ``forces``; the bristle state
     (link, contact point in the robot frame, stretch along and across) into ``bristles``;
-    the normal-weighted belt slip per side into ``belt_slip``.
+    the normal-weighted belt slip per side into ``belt_slip``; the sum per side of the
+    forces along the belt, driven contacts only, into ``belt_force`` (what the belt's
+    motor pulls against).
 
     ``data`` rows: link, contact point (world), normal on the ground (into the robot), normal force.
     ``link_states`` rows (indexed by ``row_of_link``): the link's centre, linear and angular velocity.
@@ -177,6 +185,7 @@ def _belt_forces(data, row_of_link, side_of_row, link_states, axes, speed, stiff
     k_all, d_all = stiffness / total_n, damping / total_n
     slip_sum = np.zeros(2)
     n_sum = np.zeros(2)
+    belt_force[0] = belt_force[1] = 0.0
     for i in range(n):
         li = int(data[i, 0])
         px, py, pz = data[i, 1], data[i, 2], data[i, 3]
@@ -242,5 +251,7 @@ def _belt_forces(data, row_of_link, side_of_row, link_states, axes, speed, stiff
         forces[i, 2] = f_long * tz + f_lat * lz
         slip_sum[side] += normal * s_long
         n_sum[side] += normal
+        if tn > 0.2:
+            belt_force[side] -= f_long  # t runs backwards under the robot: the belt's own motion there
     for k_side in range(2):
         belt_slip[k_side] = slip_sum[k_side] / n_sum[k_side] if n_sum[k_side] > 0 else 0.0

@@ -60,6 +60,7 @@ class TrueState:
     flipper_torque: np.ndarray = field(default_factory=lambda: np.zeros(4))
     track_velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))  # actual belt speeds
     track_position: np.ndarray = field(default_factory=lambda: np.zeros(2))  # belt travel
+    track_torque: np.ndarray = field(default_factory=lambda: np.zeros(2))  # N m at the sprocket: the ground's pull on each belt
 
 
 class TrackedRobotSim:
@@ -294,6 +295,7 @@ class TrackedRobotSim:
             flipper_torque=np.array([s[3] for s in js]),
             track_velocity=np.array(self._track_vel),
             track_position=np.array(self._track_pos),
+            track_torque=self.traction.last_belt_force * self.robot.track.wheel_radius,
         )
 
     def base_frame_position(self) -> np.ndarray:

@@ -15,7 +15,7 @@ REPO = Path(__file__).resolve().parents[1]
 def test_committed_benchmarks_md_is_what_the_committed_results_render():
     text = (REPO / "BENCHMARKS.md").read_text()
     assert br.render(REPO / "benchmarks") == text
-    assert len(text.splitlines()) <= 260  # today's figures of each area, not a log
+    assert len(text.splitlines()) <= 300  # today's figures of each area, not a log
     assert flipper(["bench", "report", "--check", "--out", str(REPO / "BENCHMARKS.md"), "--results", str(REPO / "benchmarks")]) == 0
 
 
@@ -110,6 +110,12 @@ def results(tmp_path):
     rows = [{"freeze_gc": True, "pause_ms_median": 4.0, "pause_ms_max": 6.0, "survived": 3, "runs": 3},
             {"freeze_gc": False, "pause_ms_median": 340.0, "pause_ms_max": 480.0, "survived": 3, "runs": 3}]
     _write(root / "gc_pause.json", _env("gc_pause", "flipper bench gc", {"ballast": 1000, "heap_objects": 5000, "rows": rows}))
+    fitted = {"mass": {"truth": 1.3, "value": 1.31, "std": 0.01, "within": True}, "com_x": {"truth": 0.02, "value": 0.0, "std": 0.001, "within": False}}
+    plant = {"plant": "shifted", "parameters": fitted, "gyro_bias_error": 0.001, "accel_bias_error": 0.01,
+             "residual_nominal": {"angle": 0.02}, "residual_fitted": {"angle": 0.005}, "noise_floor": {"angle": 0.002},
+             "identify_s": 40.0, "record_s": 30.0, "replays": 80}
+    _write(root / "identification.json", _env("identification", "flipper bench identify", {
+        "seed": 0, "tolerance": {"mass": ["relative", 0.1], "com_x": ["absolute", 0.005]}, "within": 1, "parameters": 2, "plants": [plant]}))
     return root, shipped
 
 
@@ -117,7 +123,7 @@ def test_renderer_shows_each_area_with_its_command_machine_date_and_load(results
     root, shipped = results
     text = br.render(root, shipped)
     for title in ("Simulator throughput", "Training throughput", "Shipped policies against the baseline", "Simulator only against over CAN",
-                  "Hardware loop timing", "Fault matrix", "Garbage-collection pause in the drive loop"):
+                  "Identification on the virtual robot", "Hardware loop timing", "Fault matrix", "Garbage-collection pause in the drive loop"):
         assert f"\n## {title}\n" in text
     assert "Command: `flipper bench hardware --rt-priority 50`" in text
     assert "Machine: 4 cores, x86_64, Python 3.11.0 (TestOS); 2030-01-02 03:04 UTC; load average 3.50 / 3.75 at start / end." in text
@@ -126,6 +132,7 @@ def test_renderer_shows_each_area_with_its_command_machine_date_and_load(results
     assert "| 256x256 | 1 | 9.5 |" in text
     assert "| SCHED_FIFO 50 | 6000 | 0.002 / 0.040 / 0.40 | 1.000 / 1.700 / 2.40 | 0 | 17.9% / 21.7% | yes |" in text
     assert "1 of 1 scenarios behaved as expected." in text and "| on (default) | 4 ms | 6 ms | 3 of 3 |" in text
+    assert "| shifted | 1.310 (0.010), 1.300 | 0.000 (0.001), 0.020 ✗ | 40 s | 80 |" in text and "1 of 2 fitted values within tolerance" in text
 
 
 def test_shipped_policies_sit_beside_the_baseline_they_stand_on_with_intervals_and_paired_outcomes(results):

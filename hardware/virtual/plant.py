@@ -94,8 +94,8 @@ class NumpyPlant(Plant):
     ``tau_motor = clip(kp (q* - q) + kd (dq* - dq), +-limit)``; the reported
     torque is ``tau_motor`` (from the motor current).  ``set_obstacle`` puts a
     stiff end stop in a flipper's way: the way to see the torque limit act.
-    Tracks: first-order velocity loop; the body's yaw rate is
-    ``(v_right - v_left) / track_separation``.  Roll and pitch follow
+    Tracks: first-order velocity loop, each belt's torque what accelerates half the
+    body; the body's yaw rate is ``(v_right - v_left) / track_separation``.  Roll and pitch follow
     ``attitude(t)`` (default flat), so the IMU sees gravity move.
     """
 
@@ -121,6 +121,7 @@ class NumpyPlant(Plant):
         self.s = np.zeros(2)
         self.v = np.zeros(2)
         self.a_fwd = 0.0
+        self.a_belt = np.zeros(2)
         self.yaw = 0.0
         self.rpy_rate = np.zeros(3)
         self.rpy = np.zeros(3)
@@ -157,7 +158,8 @@ class NumpyPlant(Plant):
             self.v += alpha * (v_sp - self.v)
             self.s += self.v * h
             self.yaw += (self.v[1] - self.v[0]) / self.robot.track_separation * h
-        self.a_fwd = float(np.mean(self.v - v_prev) / dt)
+        self.a_belt = (self.v - v_prev) / dt
+        self.a_fwd = float(np.mean(self.a_belt))
         self.time += dt
         self._update_attitude(dt)
 
@@ -197,6 +199,8 @@ class NumpyPlant(Plant):
             flipper_torque=self.tau.copy(),
             track_position=self.s.copy(),
             track_velocity=self.v.copy(),
+            # Each belt accelerates half the body (no rolling resistance on this ground).
+            track_torque=0.5 * self.robot.total_mass * self.a_belt * self.robot.track.wheel_radius,
         )
 
     def set_obstacle(self, flipper: int, angle: float | None, stiffness: float = 2000.0) -> None:

@@ -94,7 +94,6 @@ class VirtualRobot:
         self.network: canopen.Network | None = None
         self._last_advance = 0.0
         self._last_sync = time.monotonic()
-        self._prev_track_velocity = np.zeros(2)
 
     # -- lifecycle ------------------------------------------------------------
     def start(self) -> "VirtualRobot":
@@ -159,7 +158,6 @@ class VirtualRobot:
         """Reset the plant (a new episode) and let every drive's brake hold the new pose."""
         with self._lock:
             self._sample(self.plant.reset(flipper_position))
-            self._prev_track_velocity = np.zeros(2)
             for d in self.drives.values():
                 d.release_brake()
 
@@ -236,16 +234,11 @@ class VirtualRobot:
             self._last_advance = now
 
     def _sample(self, r) -> None:
-        dt = self.period
-        accel = (np.asarray(r.track_velocity) - self._prev_track_velocity) / dt
-        self._prev_track_velocity = np.asarray(r.track_velocity, dtype=float).copy()
-        # Belt torque from the acceleration of half the robot's mass (the plant reports none).
-        track_torque = 0.5 * self.robot.total_mass * accel * self.robot.track.wheel_radius
         for d in self.drives.values():
             if d.kind == "flipper":
                 d.sample(r.flipper_position[d.index], r.flipper_velocity[d.index], r.flipper_torque[d.index])
             else:
-                d.sample(r.track_position[d.index], r.track_velocity[d.index], track_torque[d.index])
+                d.sample(r.track_position[d.index], r.track_velocity[d.index], r.track_torque[d.index])
         self.imu.sample(np.asarray(r.gyro), np.asarray(r.accel), np.asarray(r.orientation_rpy))
 
     def _service(self) -> None:

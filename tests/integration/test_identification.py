@@ -93,6 +93,7 @@ def _synthetic_rows(routine=IDENTIFY, seconds: float | None = None, gyro_bias=(0
              "invalid_action": "", "drive_states": ""}
         for key, v in (("q", q), ("tau", tau), ("q_setpoint", targets), ("track_command", [speed - half, speed + half]),
                        ("track_velocity", [speed - half, speed + half]), ("track_position", [0.0, 0.0]),
+                       ("track_torque", [-3.0 * np.sign(half), 3.0 * np.sign(half)]),
                        ("gyro", np.asarray(gyro_bias) + rng.normal(0.0, 0.01, 3)),
                        ("accel", g + np.asarray(accel_bias) + rng.normal(0.0, 0.1, 3)), ("rpy", [0.0, pitch, 0.0])):
             for i, x in enumerate(np.asarray(v, dtype=float)):
