@@ -284,7 +284,7 @@ def imu_at_rest(log: RoutineLog) -> tuple[np.ndarray, np.ndarray, dict[str, floa
     gravity = GRAVITY * np.column_stack([-np.sin(pitch), np.sin(roll) * np.cos(pitch), np.cos(roll) * np.cos(pitch)])
     accel_bias = (accel - gravity).mean(axis=0)
     noise = {"gyro": float(gyro.std(axis=0).mean()), "accel": float((accel - gravity).std(axis=0).mean()),
-             "torque": float(tau.std(axis=0).mean())}
+             "torque": float(tau.std(axis=0).mean()), "encoder": float(log.q[a:b].std(axis=0).mean())}
     return gyro.mean(axis=0), accel_bias, noise
 
 
@@ -361,7 +361,7 @@ _GN_BOUNDS = {"mass": (0.5, 2.0), "com_x": (-0.1, 0.1), "com_y": (-0.1, 0.1), "g
 FEATURE_STD = 0.5  # N m: replays at the true parameters differ from the log's holding torques by about this much
 LIFTS = ("lift", "lift_front", "lift_rear")
 TURN_CHANNEL = "belt torque means (turn), N m"
-TURN_TORQUE_STD = 0.05  # N m: replays of one turn from different start poses differ by about this much
+TURN_TORQUE_STD = 0.2  # N m: replays of the routine from its start and from its lifts differ by about this much in the turn
 
 
 class _HoldingTorques:
@@ -475,38 +475,45 @@ def _turn_torques(log: RoutineLog, tq: np.ndarray, rows: list[tuple[int, int]], 
 
 def fit_friction(log: RoutineLog, replay: Replay, params: PlantParameters, iterations: int = 3) -> Estimate:
     """Ground friction from the belts' torques turning on the spot: there the belts slide
-    sideways over the ground, the torque each motor needs is friction times the weight it
-    carries (the yaw rate is the same at any friction), so the settled torque is close to
-    proportional to the friction scale; secant steps on the replay's make it exact.  Its
-    standard deviation: the spread of the per-stretch ratios (halves of each turn)."""
+    sideways over the ground and the torque each motor needs is friction times the weight it
+    carries, at any yaw rate, so the settled torque is close to proportional to the friction
+    scale; secant steps on the replay's make it exact.
+
+    How the engine spreads the weight along a rigid track on rigid ground is not unique and
+    depends on what the robot did before (a replay of the turn alone, from rest, spreads it
+    evenly; the robot turns after lifts and drives): the replay runs the routine's history,
+    from its start and from the lifts, the estimate is the mean of the frictions each
+    implies, and its standard deviation their spread (and that of the halves of each turn)."""
     halves = [(a + int(f0 * (b - a)), a + int(f1 * (b - a))) for a, b in log.window("turn") for f0, f1 in ((0.5, 0.75), (0.75, 1.0))]
     logged = _turn_torques(log, log.track_torque, halves)
     if not np.all(logged > 0.05):
         raise IdentificationError(f"{log.path}: the belts' torques do not resist the turns (track_torque reads "
                                   f"{np.round(logged, 2).tolist()} N m): check the track drives' torque readings")
-    blocks = _blocks(log, ("turn",))
+    (t0, t1), = _blocks(log, ("turn",))
+    starts = sorted({0, _blocks(log, LIFTS)[0][0]})
 
-    def simulated(mu: float) -> np.ndarray:
-        p = PlantParameters(**{**params.__dict__, "ground_friction": mu})
-        out = np.empty(len(halves))
-        for s0, s1 in blocks:
-            tq = replay.run(p, s0, s1)["track_torque"]
-            for i, (a, b) in enumerate(halves):
-                if s0 <= a and b <= s1:
-                    out[i] = _turn_torques(log, tq, [(a, b)], offset=s0)[0]
-        return out
+    def implied(mu: float, start: int) -> np.ndarray:
+        """The frictions the logged torques imply at the replay's torques for friction ``mu``."""
+        tq = replay.run(PlantParameters(**{**params.__dict__, "ground_friction": mu}), start, t1)["track_torque"]
+        return mu * logged / _turn_torques(log, tq, halves, offset=start)
 
-    mu, (lo, hi) = params.ground_friction, _GN_BOUNDS["ground_friction"]
-    prev = None
-    for _ in range(iterations):
-        sim = simulated(mu)
-        ratios = mu * logged / sim
-        new = float(np.clip(np.mean(ratios), lo, hi))
-        if prev is not None and abs(new - mu) < 1e-3:
-            break
-        prev, mu = mu, new
-    std = float(np.std(ratios, ddof=1) / math.sqrt(len(ratios))) if len(ratios) > 1 else 0.1
-    return Estimate(mu, max(std, 0.01), "replayed belt torques turning on the spot, secant")
+    lo, hi = _GN_BOUNDS["ground_friction"]
+    per_start = []
+    for start in starts:
+        mu = params.ground_friction
+        for _ in range(iterations):
+            ratios = implied(mu, start)
+            new = float(np.clip(np.mean(ratios), lo, hi))
+            done = abs(new - mu) < 1e-3
+            mu = new
+            if done:
+                break
+        per_start.append(ratios)
+    values = np.array([np.mean(r) for r in per_start])
+    spread = np.concatenate(per_start)
+    value = float(np.clip(values.mean(), lo, hi))
+    std = float(max(np.std(values, ddof=1) if len(values) > 1 else 0.0, np.std(spread, ddof=1) / math.sqrt(len(spread)), 0.01))
+    return Estimate(value, std, f"replayed belt torques turning on the spot, secant, from {len(starts)} points of the routine")
 
 
 def _rms(log: RoutineLog, replay: Replay, p: PlantParameters) -> dict[str, float]:
@@ -519,9 +526,9 @@ def _rms(log: RoutineLog, replay: Replay, p: PlantParameters) -> dict[str, float
         holds = _HoldingTorques(log, replay, names, ((SETTLED, 1.0),))
         out[label] = float(np.sqrt(np.mean((holds.simulate(p) - holds.logged) ** 2)))
     halves = _rows(log, "turn")
-    sim = [_turn_torques(log, replay.run(p, s0, s1)["track_torque"], [r for r in halves if s0 <= r[0] and r[1] <= s1], offset=s0)
-           for s0, s1 in _blocks(log, ("turn",))]
-    out[TURN_CHANNEL] = float(np.sqrt(np.mean((np.concatenate(sim) - _turn_torques(log, log.track_torque, halves)) ** 2)))
+    (s0, _), ((_, s1),) = _blocks(log, LIFTS)[0], _blocks(log, ("turn",))  # the turn after the routine's history, as fit_friction
+    sim = _turn_torques(log, replay.run(p, s0, s1)["track_torque"], halves, offset=s0)
+    out[TURN_CHANNEL] = float(np.sqrt(np.mean((sim - _turn_torques(log, log.track_torque, halves)) ** 2)))
     return out
 
 
@@ -538,20 +545,26 @@ def identify(path: str | Path, robot: RobotDescription = DEFAULT_ROBOT) -> Ident
         p = PlantParameters(flipper_strength=est["flipper_strength"].value)
         est["latency"] = fit_latency(log, replay, p)
         p.latency = est["latency"].value
-        # Friction at the first guess of the mass, the body at that friction, the friction
-        # again at the fitted mass (the turn's torques carry the weight too).
-        p.ground_friction = fit_friction(log, replay, p, iterations=2).value
+        # The body on its flippers first (nominal friction: the holding torques hardly feel
+        # it), then the friction at the fitted mass (the turn's torques carry the weight).
         p, body = fit_body(log, replay, p)
         est.update(body)
         est["ground_friction"] = fit_friction(log, replay, p)
         p.ground_friction = est["ground_friction"].value
-        floor = {"flipper angle (sweep), rad": _SENSORS.flipper_encoder_noise, "holding torque means (lift), N m": FEATURE_STD,
+        floor = {"flipper angle (sweep), rad": max(noise["encoder"], _SENSORS.flipper_encoder_noise), "holding torque means (lift), N m": FEATURE_STD,
                  "holding torque means (press), N m": FEATURE_STD, TURN_CHANNEL: TURN_TORQUE_STD}
         nominal = _rms(log, replay, PlantParameters())
         fitted = _rms(log, replay, p)
     finally:
         replay.close()
     ident = Identification(str(path), est, gyro_bias, accel_bias, noise, nominal, fitted, floor, replays=replay.replays)
+    for name, e in est.items():
+        bounds = _GN_BOUNDS.get(name)
+        if bounds is not None and min(abs(e.value - b) for b in bounds) < 1e-6:
+            ident.notes.append(f"{name} stopped at the bound of its search ({e.value:g}): the model cannot explain the log there")
+    for ch, value in fitted.items():
+        if value > 2.0 * floor[ch]:
+            ident.notes.append(f"{ch}: the fitted residual {value:.3g} is more than twice the noise level {floor[ch]:.3g}")
     ident.seconds = time.perf_counter() - started
     return ident
 

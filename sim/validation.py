@@ -512,6 +512,24 @@ def _drawbar_speed(world: TrackedRobotSim, force: float, belt: float = 0.2) -> f
     return float(world.base_frame_position()[0] - x0)
 
 
+def _drawbar_torque(world: TrackedRobotSim, force: float, belt: float = 0.2) -> float:
+    """Summed belt torque (N m) over the last second of 2.5 s driving at ``belt`` against a backward pull ``force``."""
+    _start(world, _flat(4.0), ALONG)
+    c, rid = world.client, world.robot_id
+    torques: list[float] = []
+
+    def pull(i: int) -> None:
+        pos, _ = p.getBasePositionAndOrientation(rid, physicsClientId=c)
+        p.applyExternalForce(rid, -1, (-force, 0.0, 0.0), pos, p.WORLD_FRAME, physicsClientId=c)
+        if i > 0:
+            torques.append(float(world.true_state().track_torque.sum()))
+
+    _run(world, 1.5, belt, pull)
+    torques.clear()
+    _run(world, 1.0, belt, pull)
+    return float(np.mean(torques))
+
+
 def drawbar_pull(robot: RobotDescription = DEFAULT_ROBOT) -> list[LawResult]:
     """Belt slip under a horizontal backward pull at the centre of mass while the belts run at 0.2 m/s.
 
@@ -538,6 +556,8 @@ def drawbar_pull(robot: RobotDescription = DEFAULT_ROBOT) -> list[LawResult]:
                 hi = mid
         simulated = 0.5 * (lo + hi)
         table = ", ".join(f"{k:.2f}:{s:.2f}" for k, s in zip(fractions, slips))
+        r = robot.track.wheel_radius
+        torque = _drawbar_torque(world, 0.6 * stall)
         return [
             LawResult(
                 "belt slip ratio rises with drawbar load",
@@ -557,6 +577,15 @@ def drawbar_pull(robot: RobotDescription = DEFAULT_ROBOT) -> list[LawResult]:
                 "N",
                 f"mu_long * m * g = {mu:g} * {world.total_mass:.1f} kg * {world.physics.gravity:g}",
                 "stall: less than 2 cm of advance in 1 s",
+            ),
+            _result(
+                "belt torque balances the drawbar pull",
+                0.6 * stall * r,
+                torque,
+                0.05 * 0.6 * stall * r,
+                "N m",
+                f"steady speed: the belts' torques sum to the pull times the sprocket radius, 0.6 stall * {r:g} m",
+                "what the track drives report (0x6077), summed over both belts",
             ),
         ]
     finally:

@@ -54,6 +54,8 @@ def identify_main(args: argparse.Namespace) -> int:
     print("residual (RMS of replay - log):")
     for ch in ident.residual_fitted:
         print(f"  {ch:32s} nominal {ident.residual_nominal[ch]:.4f}  fitted {ident.residual_fitted[ch]:.4f}  noise {ident.noise_floor[ch]:.4f}")
+    for note in ident.notes:
+        print(f"note: {note}")
     print(f"{ident.replays} replays in {ident.seconds:.1f} s")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

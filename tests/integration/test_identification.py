@@ -217,3 +217,13 @@ def test_identification_on_the_virtual_robot_finds_a_shifted_plant_within_tolera
         assert within(name, truth[name], est.value), (name, truth[name], est.value)
     for ch, fitted in ident.residual_fitted.items():
         assert fitted < ident.residual_nominal[ch]
+
+
+def test_flipper_identify_stops_on_a_bad_log_with_the_reason(tmp_path, capsys):
+    from flipperctl.tools.cli import main
+
+    rows = _synthetic_rows(seconds=20.0)
+    assert main(["identify", str(_write(tmp_path, rows))]) == 2
+    assert "the log ends 20.0 s into the routine" in capsys.readouterr().err
+    assert main(["identify", str(tmp_path / "ident.blf")]) == 2
+    assert "give the routine's telemetry as .jsonl or .csv" in capsys.readouterr().err

@@ -93,3 +93,15 @@ def test_bad_env_arguments_are_rejected_with_the_field_named():
         FlipperEnv(difficulty=2.0)
     with pytest.raises(ConfigError, match="difficulty"):
         build_course("step_up", -0.1, np.random.default_rng(0))
+
+
+def test_the_flat_course_is_one_box_and_only_level_abutting_boxes_merge():
+    from flipperctl.sim.terrain import Box, merge_floors
+
+    assert len(build_course("flat", 0.0, np.random.default_rng(0)).boxes) == 1
+    a, b = Box((0.5, 0.0, -1.0), (0.5, 1.5, 1.0)), Box((1.5, 0.0, -1.0), (0.5, 1.5, 1.0))
+    (merged,) = merge_floors([a, b])
+    assert merged.centre == pytest.approx((1.0, 0.0, -1.0)) and merged.half_extents == pytest.approx((1.0, 1.5, 1.0))
+    higher = Box((1.5, 0.0, -0.9), (0.5, 1.5, 1.1))
+    apart = Box((2.5, 0.0, -1.0), (0.4, 1.5, 1.0))
+    assert len(merge_floors([a, higher])) == 2 and len(merge_floors([a, apart])) == 2

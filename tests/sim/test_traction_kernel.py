@@ -32,10 +32,10 @@ def _case(rng: np.random.Generator, n: int, links=(1, 2, 4, 5, 7, 8)):
 def _run(fn, case, speed, mu):
     data, row_of_link, side_of_row, link_states, axes, prev = case
     n = len(data)
-    forces, bristles, slip = np.empty((n, 3)), np.empty((n, 6)), np.zeros(2)
+    forces, bristles, slip, belt = np.empty((n, 3)), np.empty((n, 6)), np.zeros(2), np.zeros(2)
     fn(data, row_of_link, side_of_row, link_states, axes, speed, 2.0e4, 3.0e3, 0.01, mu[0], mu[1], prev, 0.03**2,
-       forces, bristles, slip, 2.0)
-    return forces, bristles, slip
+       forces, bristles, slip, belt, 2.0)
+    return forces, bristles, slip, belt
 
 
 def test_compiled_kernel_matches_its_python_source_bit_for_bit(monkeypatch):
@@ -50,8 +50,23 @@ def test_compiled_kernel_matches_its_python_source_bit_for_bit(monkeypatch):
             assert np.array_equal(a, b)
     # No belt force exceeds the friction ellipse's long axis (mu_long x normal force), and the
     # cases include both regimes: on the ellipse (sliding) and well inside it (sticking).
-    for (case, _, mu), (f, _, _) in zip(cases, compiled):
+    for (case, _, mu), (f, _, _, _) in zip(cases, compiled):
         r = np.linalg.norm(f, axis=1) / (case[0][:, 7] * mu[0])
         assert (r <= 1.0 + 1e-9).all()
-    all_r = np.concatenate([np.linalg.norm(f, axis=1) / (c[0][:, 7] * mu[0]) for (c, _, mu), (f, _, _) in zip(cases, compiled)])
+    all_r = np.concatenate([np.linalg.norm(f, axis=1) / (c[0][:, 7] * mu[0]) for (c, _, mu), (f, _, _, _) in zip(cases, compiled)])
     assert (all_r < 0.3).any() and (all_r > 0.9).any()
+
+
+def test_the_belt_force_is_the_sum_per_side_of_the_driven_contacts_forces_along_the_belt():
+    rng = np.random.default_rng(3)
+    case = _case(rng, 12)
+    forces, _, _, belt = _run(tracks._belt_forces, case, np.array([0.3, -0.2]), (0.9, 0.5))
+    data, row_of_link, side_of_row, _, axes, _ = case
+    y = axes.reshape(3, 3)[:, 1]  # the robot's y axis (the axles) in the world
+    want = np.zeros(2)
+    for (link, *_, nx, ny, nz, _), f in zip(data, forces):
+        n_out = -np.array([nx, ny, nz])
+        t = np.cross(y, n_out)
+        if np.linalg.norm(t) > 0.2:  # a contact on the belt's face, not its side
+            want[side_of_row[row_of_link[int(link)]]] -= f @ (t / np.linalg.norm(t))
+    np.testing.assert_allclose(belt, want, atol=1e-9)
