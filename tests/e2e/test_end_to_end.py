@@ -131,7 +131,7 @@ def test_operator_retries_a_refused_re_arm(monkeypatch):
 
     monkeypatch.setattr(FlipperController, "arm", refuse_first_re_arm)
     sc = next(s for s in scenarios() if s.expect == "recover")
-    r = run_scenario(sc, "baseline")
+    r = run_scenario(sc, "baseline", max_seconds=ONSET + 6.0)  # the fault clears at ONSET + 1 s; the goal is the matrix's to check
     assert r["arm_refusals"] == ["cannot arm: test: refused once"]
     # The operator re-arms once after the refusal. Whether the run then
     # reaches the goal depends on late EMCYs from the fault window, which can stop it a

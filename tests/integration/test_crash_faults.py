@@ -8,8 +8,14 @@ import pytest
 from flipperctl.integration import crash_faults
 
 
+# The controller's own death and a frozen robot process take the longest (a process to kill and
+# restart, a stall to wait out): `flipper bench faults` runs them with the rest of the matrix.
+_LONG = {"kill controller", "freeze robot"}
+
+
 @pytest.mark.realtime
-@pytest.mark.parametrize("scenario", crash_faults.scenarios(), ids=lambda sc: sc.kind.replace(" ", "_"))
+@pytest.mark.parametrize("scenario", [pytest.param(sc, marks=[pytest.mark.slow] if sc.kind in _LONG else [], id=sc.kind.replace(" ", "_"))
+                                      for sc in crash_faults.scenarios()])
 def test_crash_ends_in_a_safe_state_within_three_heartbeat_periods(scenario, tmp_path):
     r = crash_faults.run_scenario(scenario, workdir=tmp_path)
     assert r["passed"], (r["checks"], r["crash"])

@@ -245,17 +245,20 @@ def test_residual_policy_re_exported_over_the_belly_push_baseline(trained, tmp_p
     try:
         u = env.unwrapped
         rule = BaselineController(u.builder, u.mapping, belly_push=True)
-        obs, _ = env.reset(seed=66033)
         touched = same = 0
-        for _ in range(400):
-            np.testing.assert_allclose(push(obs), combine(rule(obs), plain.network(obs), 0.5), atol=1e-6)
-            if any(rule.belly_contact(obs)):
-                touched += int(np.abs(push(obs) - plain(obs)).max() > 1e-3)
-            else:
-                np.testing.assert_array_equal(push(obs), plain(obs))
-                same += 1
-            obs, _, terminated, truncated, _ = env.step(push(obs))
-            if terminated or truncated:
+        for seed in range(66033, 66038):  # episodes until the belly has met the terrain often enough
+            obs, _ = env.reset(seed=seed)
+            for _ in range(400):
+                np.testing.assert_allclose(push(obs), combine(rule(obs), plain.network(obs), 0.5), atol=1e-6)
+                if any(rule.belly_contact(obs)):
+                    touched += int(np.abs(push(obs) - plain(obs)).max() > 1e-3)
+                else:
+                    np.testing.assert_array_equal(push(obs), plain(obs))
+                    same += 1
+                obs, _, terminated, truncated, _ = env.step(push(obs))
+                if terminated or truncated:
+                    break
+            if touched > 10 and same > 10:
                 break
     finally:
         env.close()

@@ -3,12 +3,14 @@ sequential evaluation, value for value."""
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import flipperctl.sim  # noqa: F401  (registers the envs)
 from flipperctl.policies.learning.evaluation import run_episode
 from flipperctl.policies.learning.held_out import EvalWorkers, eval_worker_count, held_out_policy
 
 
+@pytest.mark.slow  # worker processes that each import the simulator and torch
 def test_held_out_episodes_in_worker_processes_are_those_of_a_sequential_evaluation():
     from stable_baselines3 import A2C, TD3
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize

@@ -55,6 +55,7 @@ def test_seeded_runs_are_reproducible(tmp_path):
         assert torch.equal(a, b)
 
 
+@pytest.mark.slow  # two training processes, one killed and one resumed: half a minute of CPU
 def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path):
     cfg_path = _config(tmp_path)
     out = tmp_path / "run"
@@ -283,6 +284,7 @@ def test_pre_tanh_penalty_is_refused_for_a2c_and_below_zero(tmp_path):
         TrainConfig.load(path)
 
 
+@pytest.mark.slow  # a training run long enough for the effect to show
 def test_a_td3_run_with_the_pre_tanh_penalty_ends_with_smaller_pre_tanh_outputs(tmp_path):
     import numpy as np
     from stable_baselines3 import TD3
@@ -491,6 +493,7 @@ policy_kwargs = { net_arch = [32, 32] }
 """
 
 
+@pytest.mark.slow  # two training runs to compare, weight for weight
 def test_a_run_stopped_at_the_step_its_time_limit_stopped_it_ends_with_the_same_weights(tmp_path):
     """The exact reproduction of a shipped final model from a capped run (--stop-at-step)."""
     import pickle
