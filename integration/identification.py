@@ -345,11 +345,10 @@ def fit_latency(log: RoutineLog, replay: Replay, params: PlantParameters, steps:
             lo = m1
     best = min(range(lo, hi + 1), key=sse)
     # Curvature of the misfit around the best delay -> a standard deviation (Laplace).
-    n, sigma2 = (b - a) * 4, max(cost[best] / ((b - a) * 4), 1e-12)
+    sigma2 = max(cost[best] / ((b - a) * 4), 1e-12)
     nb = [k for k in (best - 1, best + 1) if 0 <= k < steps]
     curv = np.mean([(sse(k) - cost[best]) for k in nb]) / replay.dt ** 2 if nb else 0.0
     std = math.sqrt(2.0 * sigma2 / curv) if curv > 0 else replay.dt
-    del n
     return Estimate((best + 1) * replay.dt, max(std, replay.dt / math.sqrt(12.0)), "replay of the sweep, best whole-step delay")
 
 

@@ -18,7 +18,7 @@ parameters that ``flipper identify`` fits (integration.identification):
 - ``lift`` / ``lift_front`` / ``lift_rear``: the body held up on the flippers,
   statically; the mass and the centre of mass from the holding torques;
 - ``drive`` / ``turn``: straight drives and turns on the spot; ground friction
-  from how the belts' speed becomes the body's motion.
+  from the torque the belts need to slide the tracks sideways in the turn.
 """
 
 from __future__ import annotations
