@@ -316,7 +316,7 @@ def render_identification(rec: dict) -> list[str]:
         lines.append(f"| {r['plant']} | " + " | ".join(cells) + f" | {r['identify_s']:.0f} s | {r['replays']} |")
     channels = list(res[0]["residual_fitted"])
     lines += ["", "Residual, RMS of replay minus log, nominal model -> fitted model (noise level): " + "; ".join(
-        f"{c} ({res[0]['noise_floor'][c]:.3f}): " + ", ".join(f"{r['plant']} {r['residual_nominal'][c]:.3f} -> {r['residual_fitted'][c]:.3f}" for r in res)
+        f"{c}: " + ", ".join(f"{r['plant']} {r['residual_nominal'][c]:.3f} -> {r['residual_fitted'][c]:.3f} ({r['noise_floor'][c]:.3f})" for r in res)
         for c in channels) + "."]
     lines += ["", f"{out['within']} of {out['parameters']} fitted values within tolerance. IMU biases: largest error {max(r['gyro_bias_error'] for r in res):.4f} rad/s (gyro), "
               f"{max(r['accel_bias_error'] for r in res):.3f} m/s^2 (accelerometer). Method and limits: docs/identification.md.", ""]
