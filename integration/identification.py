@@ -494,7 +494,11 @@ def fit_friction(log: RoutineLog, replay: Replay, params: PlantParameters, itera
     def implied(mu: float, start: int) -> np.ndarray:
         """The frictions the logged torques imply at the replay's torques for friction ``mu``."""
         tq = replay.run(PlantParameters(**{**params.__dict__, "ground_friction": mu}), start, t1)["track_torque"]
-        return mu * logged / _turn_torques(log, tq, halves, offset=start)
+        simulated = _turn_torques(log, tq, halves, offset=start)
+        if not np.all(simulated > 0.05):  # the replayed robot did not turn on its belts (off the ground, on its tips)
+            raise IdentificationError(f"{log.path}: the replay at the fitted mass and centre of mass does not turn on its belts "
+                                      f"(belt torques {np.round(simulated, 2).tolist()} N m): the friction cannot be fitted")
+        return mu * logged / simulated
 
     lo, hi = _GN_BOUNDS["ground_friction"]
     per_start = []
