@@ -165,7 +165,8 @@ class Lifecycle(str, Enum):
 class FlipperController:
     """See the module docstring.  ``policy`` defaults to :class:`HoldPolicy`;
     ``speed`` is the operator's forward speed (m/s, heading hold as in the
-    simulator), unless ``operator`` (an excitation routine's, say) drives the tracks; ``realtime=False`` runs cycles back to back (lockstep tests)."""
+    simulator), unless ``operator`` (an excitation routine's, say) drives the
+    tracks; ``realtime=False`` runs cycles back to back (lockstep tests)."""
 
     def __init__(
         self,

@@ -252,8 +252,8 @@ def build_course(
         b.floor(EXIT)
     b.course.goal_x = b.course.segments[-1].x_end + GOAL_MARGIN
     b.floor(END_PAD)
-    if family == "flat":
-        b.course.boxes = merge_floors(b.course.boxes)
+    if family == "flat":  # one surface, as the identification routine's ground must be; the obstacle
+        b.course.boxes = merge_floors(b.course.boxes)  # families keep the floors their recorded episodes ran on
     return b.course
 
 

@@ -101,7 +101,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument("--plant", choices=("numpy", "sim"), default="numpy",
                    help="numpy: simple joint and track dynamics; sim: the pybullet simulator on a course, with its heightmap "
                         "as the perception source (the run ends at the goal, a tip-over or when stuck) (default: numpy)")
-    g.add_argument("--terrain", default="mixed", help="with --plant sim: terrain family (default: mixed)")
+    g.add_argument("--terrain", default=None, help="with --plant sim: terrain family (default: mixed; flat with --routine)")
     g.add_argument("--difficulty", type=float, nargs=2, default=(0.0, 1.0), metavar=("LOW", "HIGH"), help="with --plant sim: difficulty range (default: 0 1)")
     g.add_argument("--seed", type=int, default=0, help="with --plant sim: course seed, as in `flipper eval` (default: 0)")
     g.add_argument("--plant-file", metavar="TOML", help="with --plant sim: the plant's dynamics and sensors (a plant file, or a shipped plant by name: nominal, shifted, ...)")
@@ -222,14 +222,15 @@ def deploy_main(args: argparse.Namespace) -> int:
 
         plant_config = None
         if args.plant_file:
-            from ..integration.identification import IdentificationError, load_plant
+            from ..sim.config import load_plant
 
             try:
                 plant_config = load_plant(args.plant_file)
-            except (IdentificationError, ValueError) as exc:
-                print(f"flipper deploy: {exc}", file=sys.stderr)
+            except (OSError, ValueError) as exc:
+                print(f"flipper deploy: --plant-file {args.plant_file}: {exc}", file=sys.stderr)
                 return 2
-        plant = SimPlant(args.terrain, tuple(args.difficulty), args.seed, config=plant_config)
+        terrain = args.terrain or ("flat" if args.routine else "mixed")  # a routine runs on flat ground
+        plant = SimPlant(terrain, tuple(args.difficulty), args.seed, config=plant_config)
         perception = SimPerception(plant)
         speed = speed or plant.info["speed_command"]
         duration = args.duration if args.duration is not None else 90.0

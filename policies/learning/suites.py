@@ -50,9 +50,7 @@ class SuiteEntry(Checked):
         if self.plant is not None:
             try:
                 load_plant(self.plant)
-            except FileNotFoundError as exc:
-                raise ConfigError("plant", str(exc)) from None
-            except ConfigError as exc:
+            except (FileNotFoundError, ConfigError) as exc:
                 raise ConfigError("plant", str(exc)) from None
         try:
             EnvConfig.from_dict(self.env_config())

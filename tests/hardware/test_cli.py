@@ -129,3 +129,23 @@ def test_deploy_runs_an_exported_policy_file(tmp_path, bus_config, blind):
     targets = policy.action_mapping().to_command(np.asarray(action)).targets
     assert np.allclose([last[f"q_target_{i}"] for i in range(4)], targets, atol=1e-6)
     assert np.allclose([last[f"q_{i}"] for i in range(4)], targets, atol=0.02)
+
+
+def test_deploy_runs_the_identification_routine_on_a_plant_file_on_flat_ground(tmp_path, bus_config, capsys, monkeypatch):
+    from flipperctl.hardware.telemetry import read_telemetry
+    from flipperctl.integration import sim_plant
+
+    interface, channel = bus_config
+    if interface != "virtual":
+        pytest.skip("in-process virtual robot only")
+    terrains = []
+    init = sim_plant.SimPlant.__init__
+    monkeypatch.setattr(sim_plant.SimPlant, "__init__", lambda self, terrain, *a, **kw: terrains.append(terrain) or init(self, terrain, *a, **kw))
+    tel = tmp_path / "ident.jsonl"
+    rc = hc.main(["deploy", "--routine", "identify", "--plant", "sim", "--plant-file", "shifted", "--channel", channel,
+                  "--duration", "1.0", "--telemetry", str(tel)])
+    assert rc == 0 and terrains == ["flat"]
+    rows = read_telemetry(tel)
+    assert rows and {"track_torque_0", "track_torque_1", "track_command_0"} <= set(rows[0])
+    assert hc.main(["deploy", "--routine", "identify", "--plant", "sim", "--plant-file", "nope", "--channel", channel, "--duration", "0.1"]) == 2
+    assert "--plant-file nope: no plant nope" in capsys.readouterr().err
