@@ -352,8 +352,8 @@ def fit_latency(log: RoutineLog, replay: Replay, params: PlantParameters, steps:
     return Estimate((best + 1) * replay.dt, max(std, replay.dt / math.sqrt(12.0)), "replay of the sweep, best whole-step delay")
 
 
-_GN_STEPS = {"mass": 0.05, "com_x": 0.01, "com_y": 0.01, "ground_friction": 0.05}
-_GN_TRUST = {"mass": 0.1, "com_x": 0.015, "com_y": 0.015, "ground_friction": 0.15}
+_GN_STEPS = {"mass": 0.05, "com_x": 0.01, "com_y": 0.01}
+_GN_TRUST = {"mass": 0.1, "com_x": 0.015, "com_y": 0.015}
 _GN_BOUNDS = {"mass": (0.5, 2.0), "com_x": (-0.1, 0.1), "com_y": (-0.1, 0.1), "ground_friction": (0.4, 1.6)}
 
 
