@@ -21,8 +21,8 @@ from ..sim.config import plant_file
 from .identification import identify, record_routine
 
 DEFAULT_PLANTS = ("nominal", "shifted", "heavy_slippery", "light_weak_slow")
-# Tolerances: 10% of a scale, 10 ms of latency, 5 mm of the centre of mass (10% of the
-# +-3 cm the randomisation spans would be 3 mm, below one URDF step of the offset's rounding).
+# Tolerances: 10% of a scale, 10 ms of latency, 5 mm of the centre of mass (a sixth of the
+# +-3 cm the randomisation spans).
 TOLERANCE = {"mass": ("relative", 0.10), "ground_friction": ("relative", 0.10), "flipper_strength": ("relative", 0.10),
              "latency": ("absolute", 0.010), "com_x": ("absolute", 0.005), "com_y": ("absolute", 0.005)}
 
