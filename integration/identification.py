@@ -359,7 +359,12 @@ _GN_BOUNDS = {"mass": (0.5, 2.0), "com_x": (-0.1, 0.1), "com_y": (-0.1, 0.1), "g
 
 FEATURE_STD = 0.5  # N m: replays at the true parameters differ from the log's holding torques by about this much
 LIFTS = ("lift", "lift_front", "lift_rear")
+COM_X_STARTS = (-0.03, 0.0, 0.03)  # m: where the centre-of-mass fit may start along x
 TURN_CHANNEL = "belt torque means (turn), N m"
+# Relative standard deviation the friction fit keeps at least: on the shipped plants its replays
+# agree to 1% while missing the true friction by up to 16% (`flipper bench identify`), the
+# error of the replayed load spread, which no spread between replays shows.
+FRICTION_MODEL_ERROR = 0.08
 TURN_TORQUE_STD = 0.2  # N m: replays of the routine from its start and from its lifts differ by about this much in the turn
 
 
@@ -454,6 +459,9 @@ def fit_body(log: RoutineLog, replay: Replay, params: PlantParameters) -> tuple[
     # The lifted robot's holding torques grow with its weight: the first guess of the mass
     # scales the start's by the logged over the replayed sum (the fit starts near its basin).
     p.mass = float(np.clip(p.mass * holds.logged[lifted].sum() / holds.simulate(p)[lifted].sum(), *_GN_BOUNDS["mass"]))
+    # The misfit has local minima along x (a press at the lift threshold flips side as the
+    # centre of mass moves): Gauss-Newton starts from the best of a few points along it.
+    p.com_x = min(COM_X_STARTS, key=lambda cx: robust_cost(holds(PlantParameters(**{**p.__dict__, "com_x": cx}))))
     body = ("mass", "com_x", "com_y")
     x, cov = _gauss_newton(holds, p, body, iterations=3)
     p = PlantParameters(**{**p.__dict__, **dict(zip(body, x.tolist()))})
@@ -515,7 +523,8 @@ def fit_friction(log: RoutineLog, replay: Replay, params: PlantParameters, itera
     values = np.array([np.mean(r) for r in per_start])
     spread = np.concatenate(per_start)
     value = float(np.clip(values.mean(), lo, hi))
-    std = float(max(np.std(values, ddof=1) if len(values) > 1 else 0.0, np.std(spread, ddof=1) / math.sqrt(len(spread)), 0.01))
+    std = float(max(np.std(values, ddof=1) if len(values) > 1 else 0.0, np.std(spread, ddof=1) / math.sqrt(len(spread)),
+                    FRICTION_MODEL_ERROR * value))
     return Estimate(value, std, f"replayed belt torques turning on the spot, secant, from {len(starts)} points of the routine")
 
 
