@@ -87,6 +87,7 @@ def sweep_targets(t: float) -> tuple[float, float, float, float]:
 
 
 def duration(routine: tuple[Segment, ...]) -> float:
+    """How long ``routine`` runs (s)."""
     return sum(s.duration for s in routine)
 
 
@@ -155,6 +156,7 @@ class RoutineOperator:
 
 
 def routine(name: str) -> tuple[Segment, ...]:
+    """The routine called ``name`` (``flipper deploy --routine NAME``)."""
     try:
         return ROUTINES[name]
     except KeyError:
