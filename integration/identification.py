@@ -34,6 +34,7 @@ integration: neither sim/ nor hardware/ imports it.
 from __future__ import annotations
 
 import math
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -255,12 +256,6 @@ class Identification:
     seconds: float = 0.0
     notes: list[str] = field(default_factory=list)
 
-    def parameters(self) -> PlantParameters:
-        e = self.estimates
-        return PlantParameters(mass=e["mass"].value, com_x=e["com_x"].value, com_y=e["com_y"].value,
-                               ground_friction=e["ground_friction"].value, flipper_strength=e["flipper_strength"].value,
-                               latency=e["latency"].value)
-
     def as_dict(self) -> dict[str, Any]:
         return {
             "log": self.log,
@@ -322,11 +317,17 @@ def _blocks(log: RoutineLog, names: tuple[str, ...]) -> list[tuple[int, int]]:
     return out
 
 
+def _sweep_replay(log: RoutineLog) -> tuple[int, int, int]:
+    """The sweep's rows [a, b) and the row its replay starts from: one second of the still
+    segment before it, so the replay has settled when the steps begin."""
+    (a, b), = log.window("sweep")
+    return a - int(round(1.0 / log.period)), a, b
+
+
 def fit_latency(log: RoutineLog, replay: Replay, params: PlantParameters, steps: int = 16) -> Estimate:
     """The actuation latency whose replay of the sweep best fits the logged flipper angles:
     a search over whole physics steps (the simulator's latency resolution)."""
-    (a, b), = log.window("sweep")
-    start = a - int(round(1.0 / log.period))  # one second of the still segment before it
+    start, a, b = _sweep_replay(log)
     cost: dict[int, float] = {}
 
     def sse(k: int) -> float:
@@ -369,15 +370,14 @@ TURN_TORQUE_STD = 0.2  # N m: replays of the routine from its start and from its
 
 
 class _HoldingTorques:
-    """Each flipper's mean torque over parts of the segments ``names`` (``parts``: fractions of
-    each segment), replayed minus logged, over FEATURE_STD.  Means, not samples: a replay from
-    rest does not retrace the log's transients (the turn onto the tips, stick-slip), but
-    settles where it does."""
+    """Each flipper's mean torque over the settled part of the segments ``names``, replayed
+    minus logged, over FEATURE_STD.  Means, not samples: a replay from rest does not retrace
+    the log's transients (the turn onto the tips, stick-slip), but settles where it does."""
 
-    def __init__(self, log: RoutineLog, replay: Replay, names: tuple[str, ...], parts: tuple[tuple[float, float], ...]) -> None:
+    def __init__(self, log: RoutineLog, replay: Replay, names: tuple[str, ...]) -> None:
         self.log, self.replay = log, replay
         self.blocks = _blocks(log, names)
-        self.rows = [(a + int(f0 * (b - a)), a + int(f1 * (b - a))) for n in names for a, b in log.window(n) for f0, f1 in parts]
+        self.rows = [r for n in names for r in _rows(log, n)]
         self.logged = np.array([log.tau[a:b].mean(axis=0) for a, b in self.rows])
 
     def simulate(self, p: PlantParameters) -> np.ndarray:
@@ -453,7 +453,7 @@ def _gauss_newton(res: _HoldingTorques, p: PlantParameters, names: tuple[str, ..
 def fit_body(log: RoutineLog, replay: Replay, params: PlantParameters) -> tuple[PlantParameters, dict[str, Estimate]]:
     """Mass and centre of mass by Gauss-Newton on the settled holding torques (lifted robot,
     pressed flippers) at ``params``' ground friction."""
-    holds = _HoldingTorques(log, replay, LIFTS + ("press",), ((SETTLED, 1.0),))
+    holds = _HoldingTorques(log, replay, LIFTS + ("press",))
     lifted = [i for i, (a, _) in enumerate(holds.rows) if any(a0 <= a < b0 for a0, b0 in log.window(LIFTS))]
     p = PlantParameters(**params.__dict__)
     # The lifted robot's holding torques grow with its weight: the first guess of the mass
@@ -530,12 +530,11 @@ def fit_friction(log: RoutineLog, replay: Replay, params: PlantParameters, itera
 
 def _rms(log: RoutineLog, replay: Replay, p: PlantParameters) -> dict[str, float]:
     """RMS of replay minus log: flipper angles over the sweep, holding torques' means."""
-    (a, b), = log.window("sweep")
-    start = a - int(round(1.0 / log.period))
+    start, a, b = _sweep_replay(log)
     sim = replay.run(p, start, b)
     out = {"flipper angle (sweep), rad": float(np.sqrt(np.mean((sim["q"][a - start:] - log.q[a:b]) ** 2)))}
     for label, names in (("holding torque means (lift), N m", LIFTS), ("holding torque means (press), N m", ("press",))):
-        holds = _HoldingTorques(log, replay, names, ((SETTLED, 1.0),))
+        holds = _HoldingTorques(log, replay, names)
         out[label] = float(np.sqrt(np.mean((holds.simulate(p) - holds.logged) ** 2)))
     halves = _rows(log, "turn")
     (s0, _), ((_, s1),) = _blocks(log, LIFTS)[0], _blocks(log, ("turn",))  # the turn after the routine's history, as fit_friction
@@ -546,8 +545,6 @@ def _rms(log: RoutineLog, replay: Replay, p: PlantParameters) -> dict[str, float
 
 def identify(path: str | Path, robot: RobotDescription = DEFAULT_ROBOT) -> Identification:
     """Fit the plant's parameters to the routine log at ``path`` (see the module docstring)."""
-    import time
-
     started = time.perf_counter()
     log = load_log(path)
     gyro_bias, accel_bias, noise = imu_at_rest(log)

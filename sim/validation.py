@@ -497,37 +497,25 @@ def steepest_stairs(rise: float = 0.17, robot: RobotDescription = DEFAULT_ROBOT)
 
 
 # -- belt slip under a drawbar load -------------------------------------------------------
-def _drawbar_speed(world: TrackedRobotSim, force: float, belt: float = 0.2) -> float:
-    """Mean forward speed over the last second of 2.5 s driving at ``belt`` against a backward pull ``force`` (N)."""
+def _drawbar(world: TrackedRobotSim, force: float, belt: float = 0.2) -> tuple[float, float]:
+    """Over the last second of 2.5 s driving at ``belt`` against a backward pull ``force`` (N):
+    the metres advanced and the mean of the belts' summed torque (N m)."""
     _start(world, _flat(4.0), ALONG)
     c, rid = world.client, world.robot_id
-
-    def pull(i: int) -> None:
-        pos, _ = p.getBasePositionAndOrientation(rid, physicsClientId=c)
-        p.applyExternalForce(rid, -1, (-force, 0.0, 0.0), pos, p.WORLD_FRAME, physicsClientId=c)
-
-    _run(world, 1.5, belt, pull)
-    x0 = world.base_frame_position()[0]
-    _run(world, 1.0, belt, pull)
-    return float(world.base_frame_position()[0] - x0)
-
-
-def _drawbar_torque(world: TrackedRobotSim, force: float, belt: float = 0.2) -> float:
-    """Summed belt torque (N m) over the last second of 2.5 s driving at ``belt`` against a backward pull ``force``."""
-    _start(world, _flat(4.0), ALONG)
-    c, rid = world.client, world.robot_id
+    r = world.robot.track.wheel_radius
     torques: list[float] = []
 
     def pull(i: int) -> None:
         pos, _ = p.getBasePositionAndOrientation(rid, physicsClientId=c)
         p.applyExternalForce(rid, -1, (-force, 0.0, 0.0), pos, p.WORLD_FRAME, physicsClientId=c)
-        if i > 0:
-            torques.append(float(world.true_state().track_torque.sum()))
+        if i > 0:  # the torque of the step before this one
+            torques.append(float(world.traction.last_belt_force.sum()) * r)
 
     _run(world, 1.5, belt, pull)
     torques.clear()
+    x0 = world.base_frame_position()[0]
     _run(world, 1.0, belt, pull)
-    return float(np.mean(torques))
+    return float(world.base_frame_position()[0] - x0), float(np.mean(torques))
 
 
 def drawbar_pull(robot: RobotDescription = DEFAULT_ROBOT) -> list[LawResult]:
@@ -545,19 +533,19 @@ def drawbar_pull(robot: RobotDescription = DEFAULT_ROBOT) -> list[LawResult]:
         weight = world.total_mass * world.physics.gravity
         stall = mu * weight
         fractions = (0.0, 0.3, 0.6, 0.9, 0.97, 1.03)
-        slips = [1.0 - _drawbar_speed(world, k * stall) / 0.2 for k in fractions]
+        slips = [1.0 - _drawbar(world, k * stall)[0] / 0.2 for k in fractions]
         rises = all(b >= a - 0.02 for a, b in zip(slips, slips[1:])) and slips[-1] > slips[0] + 0.5
         lo, hi = 0.5 * stall, 1.5 * stall
         while hi - lo > 0.01 * stall:
             mid = 0.5 * (lo + hi)
-            if _drawbar_speed(world, mid) > 0.02:
+            if _drawbar(world, mid)[0] > 0.02:
                 lo = mid
             else:
                 hi = mid
         simulated = 0.5 * (lo + hi)
         table = ", ".join(f"{k:.2f}:{s:.2f}" for k, s in zip(fractions, slips))
         r = robot.track.wheel_radius
-        torque = _drawbar_torque(world, 0.6 * stall)
+        torque = _drawbar(world, 0.6 * stall)[1]
         return [
             LawResult(
                 "belt slip ratio rises with drawbar load",

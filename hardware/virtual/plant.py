@@ -120,8 +120,7 @@ class NumpyPlant(Plant):
         self.tau = np.zeros(4)
         self.s = np.zeros(2)
         self.v = np.zeros(2)
-        self.a_fwd = 0.0
-        self.a_belt = np.zeros(2)
+        self.a_belt = np.zeros(2)  # m/s^2, each belt's over the last step
         self.yaw = 0.0
         self.rpy_rate = np.zeros(3)
         self.rpy = np.zeros(3)
@@ -159,7 +158,6 @@ class NumpyPlant(Plant):
             self.s += self.v * h
             self.yaw += (self.v[1] - self.v[0]) / self.robot.track_separation * h
         self.a_belt = (self.v - v_prev) / dt
-        self.a_fwd = float(np.mean(self.a_belt))
         self.time += dt
         self._update_attitude(dt)
 
@@ -186,7 +184,7 @@ class NumpyPlant(Plant):
         yaw_rate = float((self.v[1] - self.v[0]) / self.robot.track_separation)
         v = float(np.mean(self.v))
         # Specific force: gravity seen in the body frame plus the body's own acceleration.
-        accel = GRAVITY * np.array([-sp, sr * cp, cr * cp]) + np.array([self.a_fwd, v * yaw_rate, 0.0])
+        accel = GRAVITY * np.array([-sp, sr * cp, cr * cp]) + np.array([float(np.mean(self.a_belt)), v * yaw_rate, 0.0])
         droll, dpitch = float(self.rpy_rate[0]), float(self.rpy_rate[1])
         gyro = np.array([droll - sp * yaw_rate, cr * dpitch + sr * cp * yaw_rate, -sr * dpitch + cr * cp * yaw_rate])
         return SensorReading(
