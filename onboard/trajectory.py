@@ -54,6 +54,26 @@ class FlipperTrajectory:
         t = np.clip(np.asarray(targets, dtype=float), self.low, self.high)
         self._inp.target_position = t.tolist()
 
+    def state(self) -> tuple:
+        """The profile's state (current set-point, target), for :meth:`restore`: the simulator
+        saves it with its world so that a planner can try actions and go back."""
+        inp = self._inp
+        return (
+            list(inp.current_position), list(inp.current_velocity), list(inp.current_acceleration),
+            list(inp.target_position), list(self._pos), list(self._vel), list(self._acc),
+        )
+
+    def restore(self, state: tuple) -> None:
+        """Go back to a :meth:`state`.  The set-points that follow are those of a profile
+        computed afresh from that set-point, the same after every restore (ruckig would
+        otherwise continue the profile it last computed when the input matches it)."""
+        self._otg = Ruckig(self.dofs, self.dt)
+        inp = self._inp
+        cur_p, cur_v, cur_a, target, pos, vel, acc = state
+        inp.current_position, inp.current_velocity, inp.current_acceleration = cur_p, cur_v, cur_a
+        inp.target_position = target
+        self._pos, self._vel, self._acc = list(pos), list(vel), list(acc)
+
     @property
     def target(self) -> np.ndarray:
         return np.asarray(self._inp.target_position)

@@ -14,8 +14,10 @@ this environment reports in ``info``.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -33,9 +35,27 @@ from .config import ConfigError, EnvConfig
 from .randomization import EpisodeSample, sample_episode
 from .sensors import SimSensors
 from .terrain import Course, build_course
-from .world import TrackedRobotSim
+from .world import TrackedRobotSim, WorldState
 
 INITIAL_FLIPPERS = (-0.2, 0.6)  # rad, range of the flipper angles an episode starts with
+# What a step changes besides the world, the profile, the filters and the random stream
+# (copied one level deep: the values are numbers, arrays, a deque of tuples, and readings
+# that a step replaces rather than changes).
+_STEP_FIELDS = (
+    "_pending", "_physics_step", "_torque_limit", "_prev_action", "_step_count", "_best_x", "_last_progress_time", "_x",
+    "_heightmap", "estimate", "_reading",
+)
+
+
+@dataclass(frozen=True)
+class EnvState:
+    """A saved episode (FlipperEnv.save_state)."""
+
+    world: WorldState
+    trajectory: tuple
+    estimator: StateEstimator
+    rng: dict
+    fields: dict[str, Any]
 
 
 class FlipperEnv(gym.Env):
@@ -239,6 +259,41 @@ class FlipperEnv(gym.Env):
 
     def close(self) -> None:
         self.world.close()
+
+    @property
+    def step_count(self) -> int:
+        """Control steps since the episode's reset."""
+        return self._step_count
+
+    @property
+    def robot_x(self) -> float:
+        """The robot's position along the course (m), as of the last step: what progress is measured on."""
+        return self._x
+
+    # -- saving and going back (for planners that try actions in this simulator) --
+    def save_state(self) -> EnvState:
+        """Everything a step reads or changes: the world (engine and belts), the pending
+        commands, the set-point profile, the filters, the episode's clocks and counters, and
+        the random stream.  :meth:`restore_state` goes back to it (any number of times);
+        :meth:`discard_state` frees the engine's copy."""
+        return EnvState(
+            world=self.world.save_state(),
+            trajectory=self.trajectory.state(),
+            estimator=copy.deepcopy(self.estimator, {id(self.robot): self.robot}),
+            rng=copy.deepcopy(self.np_random.bit_generator.state),
+            fields={name: copy.copy(getattr(self, name)) for name in _STEP_FIELDS},
+        )
+
+    def restore_state(self, state: EnvState) -> None:
+        self.world.restore_state(state.world)
+        self.trajectory.restore(state.trajectory)
+        self.estimator = copy.deepcopy(state.estimator, {id(self.robot): self.robot})
+        self.np_random.bit_generator.state = copy.deepcopy(state.rng)
+        for name, value in state.fields.items():
+            setattr(self, name, copy.copy(value))
+
+    def discard_state(self, state: EnvState) -> None:
+        self.world.discard_state(state.world)
 
     # -- internals ------------------------------------------------------------
     def _apply_due_commands(self) -> None:

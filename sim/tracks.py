@@ -108,6 +108,18 @@ class TrackTraction:
         self.last_belt_slip[:] = 0.0
         self.last_belt_force[:] = 0.0
 
+    def state(self) -> tuple:
+        """The bristle stretch at the last contacts and the latest outputs, for :meth:`restore`."""
+        return (list(self.track_speed), self._prev.copy(), self.last_contact_count, self.last_belt_slip.copy(), self.last_belt_force.copy())
+
+    def restore(self, state: tuple) -> None:
+        speed, prev, count, slip, force = state
+        self.track_speed[:] = speed
+        self._prev = prev.copy()
+        self.last_contact_count = count
+        self.last_belt_slip[:] = slip
+        self.last_belt_force[:] = force
+
     def set_track_speeds(self, left: float, right: float) -> None:
         self.track_speed[0] = float(left)
         self.track_speed[1] = float(right)

@@ -63,6 +63,14 @@ class TrueState:
     track_torque: np.ndarray = field(default_factory=lambda: np.zeros(2))  # N m at the sprocket: the ground's pull on each belt
 
 
+@dataclass(frozen=True)
+class WorldState:
+    """A saved world (TrackedRobotSim.save_state): the engine's state id and the Python side."""
+
+    bullet_id: int
+    python: tuple
+
+
 class TrackedRobotSim:
     """pybullet physics of one tracked robot on one course."""
 
@@ -88,6 +96,7 @@ class TrackedRobotSim:
         self.dynamics = DynamicsSample()
         self._urdf_dir = Path(tempfile.mkdtemp(prefix="flipperctl_urdf_"))
         self._urdfs_loaded = 0  # centre-of-mass URDFs loaded into this physics client
+        self._exact_restore = False  # set by the first save_state (a planner drives this world)
         self._new_world()
         self._load_robot(DynamicsSample())
         self.time = 0.0
@@ -113,6 +122,8 @@ class TrackedRobotSim:
         p.setGravity(0, 0, -self.physics.gravity, physicsClientId=c)
         p.setTimeStep(self.dt, physicsClientId=c)
         p.setPhysicsEngineParameter(numSolverIterations=self.physics.solver_iterations, physicsClientId=c)
+        if self._exact_restore:
+            p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=c)
         p.resetSimulation(physicsClientId=self.ray_client)
         self.robot_id = -1
         self.terrain_ids: list[int] = []
@@ -272,6 +283,43 @@ class TrackedRobotSim:
         p.stepSimulation(physicsClientId=self.client)
         self._prev_lin_vel, self._lin_vel = self._lin_vel, p.getBaseVelocity(self.robot_id, physicsClientId=self.client)[0]
         self.time += dt
+
+    # -- saving and going back (for planners) ---------------------------------
+    def save_state(self) -> WorldState:
+        """The engine's state (pybullet saveState, in memory) and this object's own: belt
+        motors, bristles, the last velocity, the clock.  Free it with :meth:`discard_state`.
+
+        The first save switches this world's engine to a fixed order of contact pairs, for
+        the rest of its life: with it and the contact caches dropped on every restore
+        (:meth:`restore_state`), a restored world steps bit for bit as it did after the save.
+        A world that is never saved keeps the engine's default order."""
+        if not self._exact_restore:
+            self._exact_restore = True
+            p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=self.client)
+        return WorldState(
+            bullet_id=p.saveState(physicsClientId=self.client),
+            python=(
+                list(self._track_cmd), list(self._track_vel), list(self._track_pos), self._prev_lin_vel, self._lin_vel,
+                self.time, self._torque_limit, list(self._flipper_force), self.traction.state(),
+            ),
+        )
+
+    def restore_state(self, state: WorldState) -> None:
+        """Go back to a :meth:`save_state` of this world (the same course and robot)."""
+        p.restoreState(stateId=state.bullet_id, physicsClientId=self.client)
+        # saveState leaves out the contact manifolds, whose cached impulses warm-start the
+        # solver: re-adding the terrain to the broadphase drops them, so that every restore,
+        # the first as well, starts from the same (empty) caches.
+        for tid in self.terrain_ids:
+            p.setCollisionFilterGroupMask(tid, -1, TERRAIN_GROUP, ROBOT_GROUP | TERRAIN_GROUP, physicsClientId=self.client)
+        cmd, vel, pos, prev_lin, lin, t, limit, force, traction = state.python
+        self._track_cmd[:], self._track_vel[:], self._track_pos[:] = cmd, vel, pos
+        self._prev_lin_vel, self._lin_vel, self.time = prev_lin, lin, t
+        self._torque_limit, self._flipper_force = limit, list(force)
+        self.traction.restore(traction)
+
+    def discard_state(self, state: WorldState) -> None:
+        p.removeState(state.bullet_id, physicsClientId=self.client)
 
     @property
     def linear_acceleration(self) -> np.ndarray:

@@ -104,7 +104,9 @@ def _plant_or_exit(plant: str) -> dict:
 
 def _add_eval(sub) -> None:
     p = sub.add_parser("eval", help="evaluate a policy (or the baseline) on a suite of terrains", description="Runs the episodes a suite file describes and writes per-episode records and a summary.")
-    p.add_argument("--policy", required=True, help="an exported policy folder, 'baseline', 'baseline-belly-push', or 'shipped-td3' / 'shipped-a2c' / 'shipped-td3-ensemble'")
+    p.add_argument("--policy", required=True, help="an exported policy folder, 'baseline', 'baseline-belly-push', "
+                   "'shipped-td3' / 'shipped-a2c' / 'shipped-td3-ensemble', or 'expert' (the planner that simulates ahead: "
+                   "the ceiling, about 10-30 s per episode)")
     p.add_argument("--suite", default="nominal", help="suite TOML file or a shipped suite name: nominal, hard, shifted (default: nominal)")
     p.add_argument("--episodes", type=int, default=None, help="episodes per suite entry (default: the suite's)")
     p.add_argument("--seed", type=int, default=None, help="first seed (default: the suite's held-out seeds)")

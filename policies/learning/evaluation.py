@@ -128,13 +128,20 @@ def _end_push(env, push: deque) -> dict:
 
 
 # -- policies by name -----------------------------------------------------------
+EXPERT = "expert"  # the privileged planner (policies.learning.expert): it drives the env it is given
+
+
 def resolve_policy(spec: str, env) -> Policy:
     """The policy named ``spec`` (policies.runtime.registry: 'baseline', 'baseline-belly-push',
-    a shipped name or the path of an exported policy) on ``env``'s observation layout,
-    action mapping and control rate."""
+    a shipped name or the path of an exported policy; or ``expert``, the planner that
+    simulates ahead in ``env``) on ``env``'s observation layout, action mapping and control rate."""
     from ..runtime.registry import resolve
 
     u = env.unwrapped
+    if str(spec) == EXPERT:
+        from .expert import SamplingExpert
+
+        return SamplingExpert(u)
     return resolve(spec, builder=u.builder, mapping=u.mapping, control_hz=u.config.physics.control_hz, robot=u.robot)
 
 
