@@ -270,6 +270,8 @@ def export_student(student: Student, out_dir: str | Path, builder, mapping, cont
 @dataclass(frozen=True)
 class ImitationSettings:
     teacher: str = "expert"
+    terrain: str = "mixed"
+    difficulty: tuple[float, float] = (0.0, 1.0)
     episodes: int = 60  # demonstrations by the teacher driving
     dagger_iterations: int = 2
     dagger_episodes: int = 30  # per iteration, the student driving and the teacher labelling
@@ -277,7 +279,8 @@ class ImitationSettings:
     cloning: CloningSettings = field(default_factory=CloningSettings)
 
 
-def imitate(out_dir: str | Path, settings: ImitationSettings | None = None, log: Callable[[str], None] = print) -> Path:
+def imitate(out_dir: str | Path, settings: ImitationSettings | None = None, log: Callable[[str], None] = print,
+            command: str | None = None) -> Path:
     """Behaviour cloning on the teacher's demonstrations, then DAgger iterations; every stage's student
     is exported to OUT/stage_K (the last is OUT/policy.*), its demonstrations and a log to OUT.
     Returns the folder of the final student."""
@@ -292,17 +295,25 @@ def imitate(out_dir: str | Path, settings: ImitationSettings | None = None, log:
     started = time.time()
     stages: list[dict] = []
 
+    course = {"terrain": s.terrain, "difficulty": tuple(s.difficulty)}
+
     def bar(label: str, total: int):
-        return lambda k: log(f"{label}: episode {k}/{total}") if k == total or k % max(1, total // 10) == 0 else None
+        t0 = time.time()
+
+        def show(k: int) -> None:
+            left = (time.time() - t0) / k * (total - k)
+            log(f"{label}: {k}/{total} episodes, {time.time() - t0:.0f} s, about {left:.0f} s left")
+
+        return show
 
     seeds = list(range(DEMO_SEED, DEMO_SEED + s.episodes))
-    demos, recs = record(s.teacher, seeds, workers=s.workers, progress=bar(f"demonstrations by {s.teacher}", len(seeds)))
+    demos, recs = record(s.teacher, seeds, workers=s.workers, env=course, progress=bar(f"demonstrations by {s.teacher}", len(seeds)))
     stages.append(_stage_row(0, "teacher", recs, len(demos), started))
     driver_dir = None
     for k in range(s.dagger_iterations + 1):
         student = fit(demos, builder, mapping, s.cloning)
         stage_dir = out / f"stage_{k}"
-        training = {"method": "behaviour cloning" if k == 0 else f"DAgger iteration {k}", "settings": asdict(s),
+        training = {"method": "behaviour cloning" if k == 0 else f"DAgger iteration {k}", "command": command, "settings": asdict(s),
                     "samples": len(demos), "wall_seconds": time.time() - started, "fit": student.history[-1]}
         export_student(student, stage_dir, builder, mapping, hz, robot, training)
         log(f"stage {k}: {len(demos)} samples, validation mse {student.history[-1]['validation_mse']}")
@@ -310,13 +321,13 @@ def imitate(out_dir: str | Path, settings: ImitationSettings | None = None, log:
         if k == s.dagger_iterations:
             break
         seeds = list(range(DEMO_SEED + (k + 1) * DAGGER_SEED_STRIDE, DEMO_SEED + (k + 1) * DAGGER_SEED_STRIDE + s.dagger_episodes))
-        more, recs = record(s.teacher, seeds, driver_spec=str(stage_dir), workers=s.workers,
+        more, recs = record(s.teacher, seeds, driver_spec=str(stage_dir), workers=s.workers, env=course,
                             progress=bar(f"DAgger {k + 1}: student driving", len(seeds)))
         stages.append(_stage_row(k + 1, f"stage_{k}", recs, len(more), started))
         demos = demos + more
     demos.save(out / "demonstrations.npz")
     final = export_student(student, out, builder, mapping, hz, robot, dict(training, stages=stages))
-    (out / "imitation.json").write_text(json.dumps({"settings": asdict(s), "stages": stages, "final": str(driver_dir)}, indent=1))
+    (out / "imitation.json").write_text(json.dumps({"command": command, "settings": asdict(s), "stages": stages, "final": str(driver_dir)}, indent=1))
     return final
 
 

@@ -159,3 +159,25 @@ def test_cloning_fits_the_teacher_and_exports_the_same_network(rules_demos, tmp_
         assert rec["steps"] == len(driven) and np.allclose(teacher(driven.obs[-1]), driven.actions[-1], atol=1e-6)
     finally:
         e.close()
+
+
+def test_imitate_command_writes_every_stage_and_refuses_bad_ranges(tmp_path, capsys):
+    import json
+
+    from flipperctl.tools.cli import main
+
+    out = tmp_path / "student"
+    assert main(["imitate", "--out", str(out), "--teacher", "baseline-belly-push", "--terrain", "step_up", "--difficulty", "0.3", "0.6",
+                 "--episodes", "3", "--dagger-iterations", "1", "--dagger-episodes", "2", "--epochs", "3"]) == 0
+    log = json.loads((out / "imitation.json").read_text())
+    assert [s["driver"] for s in log["stages"]] == ["teacher", "stage_0"] and log["command"].startswith("flipper imitate")
+    assert [s["episodes"] for s in log["stages"]] == [3, 2]
+    assert (out / "stage_0" / "policy.json").exists() and (out / "stage_1" / "policy.json").exists()
+    meta = json.loads((out / "policy.json").read_text())
+    assert meta["algo"] == "imitation" and meta["training"]["settings"]["difficulty"] == [0.3, 0.6]
+    demos = Demonstrations.load(out / "demonstrations.npz")
+    assert len(demos) == log["stages"][-1]["samples"] + log["stages"][0]["samples"]
+    assert "3/3 episodes" in capsys.readouterr().out
+    assert main(["imitate", "--out", str(tmp_path / "x"), "--difficulty", "0.6", "0.3"]) == 2
+    assert main(["imitate", "--out", str(tmp_path / "x"), "--episodes", "0"]) == 2
+    assert "--episodes must be at least 1" in capsys.readouterr().err
