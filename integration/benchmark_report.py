@@ -122,25 +122,45 @@ def evaluate_baselines(suites: tuple[str, ...] = SUITES, workers: int = 1, root:
     written in its field ``written``), and record them in ROOT/policies.json. Evaluation is
     deterministic by seed, so a file already there is kept unless ``force``: rerunning it gives
     the same episodes."""
-    from ..policies.learning.evaluation import evaluate, load_suite
     from ..policies.runtime.exported import SHIPPED_DIR
 
     shipped_dir = shipped_dir or SHIPPED_DIR
     baselines = ["baseline"] + sorted({baseline_under(json.loads((d / "policy.json").read_text())) for d in shipped_policies(shipped_dir).values()} - {"baseline"})
     load, t0 = load_average(), time.time()
-    runs = []
-    for policy in baselines:
-        for suite in suites:
-            path = root / "eval" / f"{policy}_{suite}.json"
-            if force or not path.exists():
-                res = evaluate(policy, load_suite(suite), workers=workers)
-                write(path, dict(res, episodes=[{k: v for k, v in r.items() if k != "trace"} for r in res["episodes"]], written=_utc_minute()))
-            # The date travels inside the file: a file's mtime is the time it was checked out.
-            written = json.loads(path.read_text()).get("written", "date not recorded")
-            runs.append({"policy": policy, "suite": suite, "file": path.relative_to(root).as_posix(), "command": eval_command(policy, suite, path),
-                         "written": written})
+    runs = [_evaluated(policy, policy, suite, root, workers, force) for policy in baselines for suite in suites]
     write(root / "policies.json", envelope("policies", command, {"suites": list(suites), "baselines": runs}, load, time.time() - t0))
     return {"baselines": runs}
+
+
+def _evaluated(label: str, policy: str, suite: str, root: Path, workers: int, force: bool) -> dict:
+    """``policy`` on ``suite`` in ROOT/eval/LABEL_SUITE.json (evaluated unless the file is there
+    and not ``force``), and the row that records it: label, policy, suite, file, command, date."""
+    from ..policies.learning.evaluation import evaluate, load_suite
+
+    path = root / "eval" / f"{label}_{suite}.json"
+    if force or not path.exists():
+        res = evaluate(policy, load_suite(suite), workers=workers)
+        write(path, dict(res, episodes=[{k: v for k, v in r.items() if k != "trace"} for r in res["episodes"]], written=_utc_minute()))
+    # The date travels inside the file: a file's mtime is the time it was checked out.
+    written = json.loads(path.read_text()).get("written", "date not recorded")
+    return {"label": label, "policy": policy, "suite": suite, "file": path.relative_to(root).as_posix(),
+            "command": eval_command(policy, suite, path), "written": written}
+
+
+CEILING_REFERENCE = "baseline-belly-push"  # the rules the expert plans around
+
+
+def evaluate_ceiling(policies: dict[str, str], suites: tuple[str, ...] = SUITES, workers: int = 1, root: Path = ROOT,
+                     force: bool = False, command: str = "flipper bench ceiling") -> dict:
+    """The privileged expert (label ``expert``) and the given learned policies (label -> spec, as
+    `flipper eval --policy` takes it) on ``suites``, into ROOT/eval/LABEL_SUITE.json, recorded in
+    ROOT/ceiling.json beside the rules the expert plans around (evaluated as the baselines are)."""
+    load, t0 = load_average(), time.time()
+    labels = {CEILING_REFERENCE: CEILING_REFERENCE, "expert": "expert", **policies}
+    runs = [_evaluated(label, spec, suite, root, workers, force and label != CEILING_REFERENCE) for label, spec in labels.items() for suite in suites]
+    write(root / "ceiling.json", envelope("ceiling", command, {"suites": list(suites), "reference": CEILING_REFERENCE, "runs": runs},
+                                          load, time.time() - t0))
+    return {"runs": runs}
 
 
 # --- rendering -------------------------------------------------------------------------------
@@ -228,7 +248,7 @@ def render_train_curves(rec: dict) -> list[str]:
 
 
 def render_policies(rec: dict, shipped: dict[str, Path], root: Path = ROOT) -> list[str]:
-    from ..policies.learning.evaluation import paired_outcomes, success_interval
+    from ..policies.learning.evaluation import paired_outcomes
 
     res = rec["results"]
     base = {(b["policy"], b["suite"]): b for b in res["baselines"]}
@@ -237,11 +257,7 @@ def render_policies(rec: dict, shipped: dict[str, Path], root: Path = ROOT) -> l
     def loaded(b: dict) -> dict:
         return read(root / b["file"], b["command"])
 
-    def cell(summary: dict) -> str:
-        n, rate = summary["episodes"], summary["success_rate"]
-        lo, hi = success_interval(round(rate * n), n)
-        return f"{100 * rate:.1f}% ({100 * lo:.0f}-{100 * hi:.0f})"
-
+    cell = _success_cell
     lines = ["## Shipped policies against the baseline", "",
              "Success on each suite's mixed courses (200 seeds each), with the 95% Wilson interval, and paired by seed with the "
              "baseline the policy's residual stands on (the same course and randomisation): episodes won / lost against it "
@@ -263,6 +279,53 @@ def render_policies(rec: dict, shipped: dict[str, Path], root: Path = ROOT) -> l
               f"Baselines: `{rec['command']}` writes benchmarks/eval/POLICY_SUITE.json, the output of:", ""]
     lines += [f"- `{b['command']}` ({b['written']})" for b in res["baselines"]]
     return lines + ["", _machine_line(rec), ""]
+
+
+def _success_cell(summary: dict) -> str:
+    from ..policies.learning.evaluation import success_interval
+
+    n, rate = summary["episodes"], summary["success_rate"]
+    lo, hi = success_interval(round(rate * n), n)
+    return f"{100 * rate:.1f}% ({100 * lo:.0f}-{100 * hi:.0f})"
+
+
+def render_ceiling(rec: dict, root: Path = ROOT) -> list[str]:
+    from ..policies.learning.evaluation import paired_outcomes
+
+    res = rec["results"]
+    ref = res["reference"]
+    loaded = {(r["label"], r["suite"]): read(root / r["file"], r["command"]) for r in res["runs"]}
+    labels = list(dict.fromkeys(r["label"] for r in res["runs"]))
+    lines = _head("The expert's ceiling", rec,
+                  "The privileged expert (`flipper eval --policy expert`, policies/learning/expert.py) plans with the simulator itself: "
+                  f"every 0.5 s it saves the episode, rolls `{ref}` and that plus nine flipper and compliance offsets 1.5 s ahead, "
+                  "and drives with the best. It sees the true state and is not deployable; what it crosses is what a flipper "
+                  "controller on this robot can cross, the reference for every learned policy. Success on each suite's 200 mixed "
+                  f"courses with the 95% Wilson interval, and episodes won / lost by seed against `{ref}` (exact McNemar p).")
+    lines += ["| policy | " + " | ".join(f"{s}: success | tip-overs | stuck | won / lost (p)" for s in res["suites"]) + " |",
+              "|---|" + "---|---|---|---|" * len(res["suites"])]
+    for label in labels:
+        cells = []
+        for s in res["suites"]:
+            mine = loaded[(label, s)]
+            sm = mine["summary"]
+            if label == ref:
+                vs = "-"
+            else:
+                po = paired_outcomes(mine["episodes"], loaded[(ref, s)]["episodes"])
+                vs = f"{po['won']} / {po['lost']} ({po['p_value']:.2g})"
+            cells += [_success_cell(sm), str(sm["tip_overs"]), str(sm["stuck"]), vs]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    for s in res["suites"]:
+        families = sorted({f for label in labels for f in loaded[(label, s)]["summary"].get("by_family", {})})
+        lines += ["", f"By the mixed course's terrain on `{s}` (success, of the episodes with that terrain):", "",
+                  "| terrain | episodes | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
+        for f in families:
+            fam = [loaded[(label, s)]["summary"]["by_family"].get(f) for label in labels]
+            n = next(x["episodes"] for x in fam if x)
+            lines.append(f"| {f} | {n} | " + " | ".join(f"{100 * x['success_rate']:.0f}%" if x else "-" for x in fam) + " |")
+    lines += ["", "Each row is the output of:", ""] + [f"- `{r['command']}` ({r['written']})" for r in res["runs"]]
+    return lines + [""]
 
 
 def render_agreement(rec: dict) -> list[str]:
@@ -479,11 +542,11 @@ COMMANDS = {
     "agreement": "flipper bench agreement", "identification": "flipper bench identify", "hal_timing": "flipper bench hardware", "fault_matrix": "flipper bench faults",
     "gc_pause": "flipper bench gc", "fuzz": "flipper bench fuzz",
     "train": "flipper bench train", "train_curves": "flipper bench curves", "reset_memory": "flipper bench resets",
-    "ray": "flipper bench ray",
+    "ray": "flipper bench ray", "ceiling": "flipper bench ceiling",
     "split": "flipper bench split",
     "soak": "flipper bench soak --minutes 60",
 }
-OPTIONAL = ("ray", "fuzz", "train", "train_curves", "reset_memory", "split", "soak")  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray), `flipper bench fuzz` the dev extra (hypothesis)
+OPTIONAL = ("ray", "fuzz", "train", "train_curves", "reset_memory", "split", "soak", "ceiling")  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray), `flipper bench fuzz` the dev extra (hypothesis)
 AREAS = tuple(COMMANDS)  # the result files the report reads, in the order it shows them
 
 
@@ -500,6 +563,7 @@ def render(root: Path = ROOT, shipped_dir: Path | None = None) -> str:
              "experiment of their own: docs/ablations/ablations.md.", ""]
     sections = [("sim_throughput", render_sim), ("learner", lambda r: render_training(shipped, r)), ("reset_memory", render_reset_memory),
                 ("train", render_train), ("train_curves", render_train_curves), ("policies", lambda r: render_policies(r, shipped, root)),
+                ("ceiling", lambda r: render_ceiling(r, root)),
                 ("agreement", render_agreement), ("identification", render_identification), ("hal_timing", render_hal), ("fault_matrix", render_faults), ("fuzz", render_fuzz),
                 ("gc_pause", render_gc), ("ray", render_ray), ("split", render_split), ("soak", render_soak)]
     for area, render_area in sections:

@@ -224,3 +224,35 @@ def test_the_date_of_a_baseline_evaluation_is_the_one_stored_in_it_not_the_file_
     br.evaluate_baselines(("nominal_mixed_200",), root=root, shipped_dir=shipped)
     runs = json.loads((root / "policies.json").read_text())["results"]["baselines"]
     assert runs[0]["file"] == "eval/baseline_nominal_mixed_200.json" and runs[0]["written"] == "2030-01-01 00:00 UTC"
+
+
+def test_the_ceiling_shows_the_expert_and_students_paired_with_the_rules_and_by_terrain(results, tmp_path, monkeypatch):
+    from flipperctl.policies.learning import evaluation
+
+    _, shipped = results
+    root = tmp_path / "fresh"
+    outcomes = {"baseline-belly-push": [i % 4 != 0 for i in range(40)], "expert": [i % 10 != 0 for i in range(40)],
+                "student": [i % 5 != 0 for i in range(40)]}
+    calls = []
+
+    def fake_evaluate(policy, suite, workers=1, **kw):
+        calls.append(policy)
+        label = "student" if policy == "runs/student" else policy
+        res = _eval(outcomes[label])
+        fams = {"stairs": outcomes[label][:20], "rubble": outcomes[label][20:]}
+        res["summary"].update(tip_overs=1, stuck=2, by_family={f: {"episodes": len(v), "success_rate": sum(v) / len(v)} for f, v in fams.items()})
+        return res
+
+    monkeypatch.setattr(evaluation, "evaluate", fake_evaluate)
+    br.evaluate_ceiling({"student": "runs/student"}, ("hard_mixed_200",), root=root, command="flipper bench ceiling --policy student=runs/student")
+    assert calls == ["baseline-belly-push", "expert", "runs/student"]
+    br.evaluate_ceiling({"student": "runs/student"}, ("hard_mixed_200",), root=root, force=True)
+    assert calls[3:] == ["expert", "runs/student"]  # --force: the rules' file is the baselines' and stays
+    lines = br.render_ceiling(json.loads((root / "ceiling.json").read_text()), root)
+    expert = next(line for line in lines if line.startswith("| expert |"))
+    won = sum(e and not b for e, b in zip(outcomes["expert"], outcomes["baseline-belly-push"]))
+    lost = sum(b and not e for e, b in zip(outcomes["expert"], outcomes["baseline-belly-push"]))
+    assert expert.startswith("| expert | 90.0% (77-96) | 1 | 2 | ") and f"| {won} / {lost} (" in expert
+    assert next(line for line in lines if line.startswith("| baseline-belly-push |")).endswith("| 1 | 2 | - |")
+    assert "| stairs | 20 | 75% | 90% | 80% |" in lines
+    assert "- `flipper eval --policy runs/student --suite hard_mixed_200 --workers 1 --json " in "\n".join(lines)

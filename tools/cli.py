@@ -246,6 +246,16 @@ def _add_bench(sub) -> None:
     po.add_argument("--force", action="store_true", help="evaluate again even where a result file is there")
     po.add_argument("--results", default=None, metavar="DIR", help="the results folder (default: benchmarks/ of the checkout)")
     po.set_defaults(func=_bench_policies)
+    ce = bsub.add_parser("ceiling", help="the privileged expert (and learned students) against the rules it plans around",
+                         description="Evaluates `expert`, `baseline-belly-push` and each --policy on the comparison suites into benchmarks/eval/ "
+                                     "(files already there are kept unless --force) and records them in benchmarks/ceiling.json. "
+                                     "The expert takes 10-30 s per episode: about an hour per 200-episode suite per worker.")
+    ce.add_argument("--policy", action="append", default=[], metavar="LABEL=SPEC", help="a learned policy to show beside the expert (repeatable)")
+    ce.add_argument("--suites", nargs="+", default=None, help="suites (default: nominal_mixed_200 hard_mixed_200)")
+    ce.add_argument("--workers", type=int, default=1, help="processes to run episodes in (default: 1)")
+    ce.add_argument("--force", action="store_true", help="evaluate again even where a result file is there")
+    ce.add_argument("--results", default=None, metavar="DIR", help="the results folder (default: benchmarks/ of the checkout)")
+    ce.set_defaults(func=_bench_ceiling)
     for name, module, text in (("agreement", agreement, "simulator-only against over-CAN success on the same seeds"),
                                ("faults", fault_matrix, "the fault-injection matrix over virtual CAN, in real time"),
                                ("gc", gc_benchmark, "a full garbage collection in the drive loop, with and without timing.freeze_gc"),
@@ -331,6 +341,20 @@ def _bench_policies(args) -> int:
 
     evaluate_baselines(tuple(args.suites or SUITES), args.workers, root=Path(args.results) if args.results else ROOT,
                        force=args.force, command=args.command_line)
+    return 0
+
+
+def _bench_ceiling(args) -> int:
+    from ..integration.benchmark_report import ROOT, SUITES, evaluate_ceiling
+
+    policies = {}
+    for item in args.policy:
+        label, sep, spec = item.partition("=")
+        if not sep or not label or not spec:
+            raise ValueError(f"--policy {item}: expected LABEL=SPEC, e.g. student=runs/student")
+        policies[label] = spec
+    evaluate_ceiling(policies, tuple(args.suites or SUITES), args.workers, root=Path(args.results) if args.results else ROOT,
+                     force=args.force, command=args.command_line)
     return 0
 
 
