@@ -300,8 +300,9 @@ def render_ceiling(rec: dict, root: Path = ROOT) -> list[str]:
                   "The privileged expert (`flipper eval --policy expert`, policies/learning/expert.py) plans with the simulator itself: "
                   f"every 0.5 s it saves the episode, rolls `{ref}` and that plus nine flipper and compliance offsets 1.5 s ahead, "
                   "and drives with the best. It sees the true state and is not deployable; what it crosses is what a flipper "
-                  "controller on this robot can cross, the reference for every learned policy. Success on each suite's 200 mixed "
-                  f"courses with the 95% Wilson interval, and episodes won / lost by seed against `{ref}` (exact McNemar p).")
+                  "controller on this robot can cross, the reference for every learned policy. The other rows are learned "
+                  "policies beside it (a student that `flipper imitate` taught: docs/expert_imitation.md). Success on each suite "
+                  f"with the 95% Wilson interval, and episodes won / lost by seed against `{ref}` (exact McNemar p).")
     lines += ["| policy | " + " | ".join(f"{s}: success | tip-overs | stuck | won / lost (p)" for s in res["suites"]) + " |",
               "|---|" + "---|---|---|---|" * len(res["suites"])]
     for label in labels:
@@ -316,15 +317,21 @@ def render_ceiling(rec: dict, root: Path = ROOT) -> list[str]:
                 vs = f"{po['won']} / {po['lost']} ({po['p_value']:.2g})"
             cells += [_success_cell(sm), str(sm["tip_overs"]), str(sm["stuck"]), vs]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    for s in res["suites"]:
-        families = sorted({f for label in labels for f in loaded[(label, s)]["summary"].get("by_family", {})})
-        lines += ["", f"By the mixed course's terrain on `{s}` (success, of the episodes with that terrain):", "",
-                  "| terrain | episodes | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
-        for f in families:
-            fam = [loaded[(label, s)]["summary"]["by_family"].get(f) for label in labels]
-            n = next(x["episodes"] for x in fam if x)
-            lines.append(f"| {f} | {n} | " + " | ".join(f"{100 * x['success_rate']:.0f}%" if x else "-" for x in fam) + " |")
-    lines += ["", "Each row is the output of:", ""] + [f"- `{r['command']}` ({r['written']})" for r in res["runs"]]
+    suites = res["suites"]
+    families = sorted({f for r in res["runs"] for f in loaded[(r["label"], r["suite"])]["summary"].get("by_family", {})})
+    lines += ["", "| terrain: success of the courses with it, " + " / ".join(labels) + " | " + " | ".join(f"{s} (episodes)" for s in suites) + " |",
+              "|---|" + "---|" * len(suites)]
+    for f in families:
+        cells = []
+        for s in suites:
+            fam = [loaded[(label, s)]["summary"].get("by_family", {}).get(f) for label in labels]
+            n = next((x["episodes"] for x in fam if x), 0)
+            cells.append(" / ".join(f"{100 * x['success_rate']:.0f}%" if x else "-" for x in fam) + f" ({n})")
+        lines.append(f"| {f} | " + " | ".join(cells) + " |")
+    specs = ", ".join(f"`{label}` = `{spec}`" for label, spec in dict.fromkeys((r["label"], r["policy"]) for r in res["runs"]))
+    dates = sorted(r["written"] for r in res["runs"])
+    lines += ["", f"Files: benchmarks/eval/LABEL_SUITE.json, each the output of `flipper eval --policy SPEC --suite SUITE --workers 1 "
+              f"--json FILE` ({specs}), written {dates[0]} to {dates[-1]}."]
     return lines + [""]
 
 
@@ -546,7 +553,7 @@ COMMANDS = {
     "split": "flipper bench split",
     "soak": "flipper bench soak --minutes 60",
 }
-OPTIONAL = ("ray", "fuzz", "train", "train_curves", "reset_memory", "split", "soak", "ceiling")  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray), `flipper bench fuzz` the dev extra (hypothesis)
+OPTIONAL = ("ray", "fuzz", "train", "train_curves", "reset_memory", "split", "soak")  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray), `flipper bench fuzz` the dev extra (hypothesis)
 AREAS = tuple(COMMANDS)  # the result files the report reads, in the order it shows them
 
 

@@ -15,7 +15,7 @@ REPO = Path(__file__).resolve().parents[1]
 def test_committed_benchmarks_md_is_what_the_committed_results_render():
     text = (REPO / "BENCHMARKS.md").read_text()
     assert br.render(REPO / "benchmarks") == text
-    assert len(text.splitlines()) <= 300  # today's figures of each area, not a log
+    assert len(text.splitlines()) <= 320  # today's figures of each area, not a log
     assert flipper(["bench", "report", "--check", "--out", str(REPO / "BENCHMARKS.md"), "--results", str(REPO / "benchmarks")]) == 0
 
 
@@ -88,6 +88,15 @@ def results(tmp_path):
             runs.append({"policy": name, "suite": suite, "file": f"eval/{name}_{suite}.json", "command": f"flipper eval --policy {name} --suite {suite}",
                          "written": "2030-01-01 00:00 UTC"})
     _write(root / "policies.json", _env("policies", "flipper bench policies", {"suites": list(br.SUITES), "baselines": runs}))
+    ceiling = []
+    for name, outcome in (("baseline-belly-push", baseline), ("expert", [True] * 38 + [False] * 2)):
+        for suite in br.SUITES:
+            res = _eval(outcome)
+            res["summary"].update(tip_overs=0, stuck=1, by_family={"step_up": {"episodes": 40, "success_rate": res["summary"]["success_rate"]}})
+            _write(root / "eval" / f"ceiling_{name}_{suite}.json", res)
+            ceiling.append({"label": name, "policy": name, "suite": suite, "file": f"eval/ceiling_{name}_{suite}.json",
+                            "command": f"flipper eval --policy {name} --suite {suite}", "written": "2030-01-01 00:00 UTC"})
+    _write(root / "ceiling.json", _env("ceiling", "flipper bench ceiling", {"suites": list(br.SUITES), "reference": "baseline-belly-push", "runs": ceiling}))
     shares = {"pybullet stepSimulation": 0.4, "everything else": 0.6}
     _write(root / "sim_throughput.json", _env("sim_throughput", "flipper bench sim", {
         "env_steps_per_s": 650.4, "raw_physics_steps_per_s": 8000.0, "physics_steps_per_env_step": 5, "ratio": 0.406,
@@ -122,7 +131,7 @@ def results(tmp_path):
 def test_renderer_shows_each_area_with_its_command_machine_date_and_load(results):
     root, shipped = results
     text = br.render(root, shipped)
-    for title in ("Simulator throughput", "Training throughput", "Shipped policies against the baseline", "Simulator only against over CAN",
+    for title in ("Simulator throughput", "Training throughput", "Shipped policies against the baseline", "The expert's ceiling", "Simulator only against over CAN",
                   "Identification on the virtual robot", "Hardware loop timing", "Fault matrix", "Garbage-collection pause in the drive loop"):
         assert f"\n## {title}\n" in text
     assert "Command: `flipper bench hardware --rt-priority 50`" in text
@@ -254,5 +263,5 @@ def test_the_ceiling_shows_the_expert_and_students_paired_with_the_rules_and_by_
     lost = sum(b and not e for e, b in zip(outcomes["expert"], outcomes["baseline-belly-push"]))
     assert expert.startswith("| expert | 90.0% (77-96) | 1 | 2 | ") and f"| {won} / {lost} (" in expert
     assert next(line for line in lines if line.startswith("| baseline-belly-push |")).endswith("| 1 | 2 | - |")
-    assert "| stairs | 20 | 75% | 90% | 80% |" in lines
-    assert "- `flipper eval --policy runs/student --suite hard_mixed_200 --workers 1 --json " in "\n".join(lines)
+    assert "| stairs | 75% / 90% / 80% (20) |" in lines
+    assert "`student` = `runs/student`" in lines[-2]
