@@ -285,6 +285,8 @@ class FlipperEnv(gym.Env):
         )
 
     def restore_state(self, state: EnvState) -> None:
+        """Go back to a :meth:`save_state` of this episode: the steps that follow are, bit for
+        bit, those that followed every other restore of it."""
         self.world.restore_state(state.world)
         self.trajectory.restore(state.trajectory)
         self.estimator = copy.deepcopy(state.estimator, {id(self.robot): self.robot})
@@ -293,6 +295,7 @@ class FlipperEnv(gym.Env):
             setattr(self, name, copy.copy(value))
 
     def discard_state(self, state: EnvState) -> None:
+        """Free the engine's copy of a :meth:`save_state` (the state cannot be restored after)."""
         self.world.discard_state(state.world)
 
     # -- internals ------------------------------------------------------------

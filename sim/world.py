@@ -291,7 +291,7 @@ class TrackedRobotSim:
 
         The first save switches this world's engine to a fixed order of contact pairs, for
         the rest of its life: with it and the contact caches dropped on every restore
-        (:meth:`restore_state`), a restored world steps bit for bit as it did after the save.
+        (:meth:`restore_state`), every restore of a saved world steps the same, bit for bit.
         A world that is never saved keeps the engine's default order."""
         if not self._exact_restore:
             self._exact_restore = True

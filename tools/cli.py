@@ -106,7 +106,7 @@ def _add_eval(sub) -> None:
     p = sub.add_parser("eval", help="evaluate a policy (or the baseline) on a suite of terrains", description="Runs the episodes a suite file describes and writes per-episode records and a summary.")
     p.add_argument("--policy", required=True, help="an exported policy folder, 'baseline', 'baseline-belly-push', "
                    "'shipped-td3' / 'shipped-a2c' / 'shipped-td3-ensemble', or 'expert' (the planner that simulates ahead: "
-                   "the ceiling, about 10-30 s per episode)")
+                   "the ceiling, about 5-30 s per episode)")
     p.add_argument("--suite", default="nominal", help="suite TOML file or a shipped suite name: nominal, hard, shifted (default: nominal)")
     p.add_argument("--episodes", type=int, default=None, help="episodes per suite entry (default: the suite's)")
     p.add_argument("--seed", type=int, default=None, help="first seed (default: the suite's held-out seeds)")
@@ -249,7 +249,7 @@ def _add_bench(sub) -> None:
     ce = bsub.add_parser("ceiling", help="the privileged expert (and learned students) against the rules it plans around",
                          description="Evaluates `expert`, `baseline-belly-push` and each --policy on the comparison suites into benchmarks/eval/ "
                                      "(files already there are kept unless --force) and records them in benchmarks/ceiling.json. "
-                                     "The expert takes 10-30 s per episode: about an hour per 200-episode suite per worker.")
+                                     "The expert takes 5-30 s per episode: 30-60 minutes per 200-episode suite per worker.")
     ce.add_argument("--policy", action="append", default=[], metavar="LABEL=SPEC", help="a learned policy to show beside the expert (repeatable)")
     ce.add_argument("--suites", nargs="+", default=None, help="suites (default: nominal_mixed_200 hard_mixed_200)")
     ce.add_argument("--workers", type=int, default=1, help="processes to run episodes in (default: 1)")

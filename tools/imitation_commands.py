@@ -15,7 +15,7 @@ examples:
   flipper imitate --out runs/quick --teacher baseline-belly-push --episodes 10 --dagger-iterations 0
   flipper eval --policy runs/student --suite hard_mixed_200            # the student is an exported policy
 
-The expert plans with the simulator: about 10-30 s per episode on one core, so the
+The expert plans with the simulator: about 5-30 s per episode on one core, so the
 demonstrations take most of the time (--workers spreads them over processes).
 OUT holds the final student (policy.safetensors + policy.json), every stage's student
 (stage_K/), the demonstrations (demonstrations.npz) and imitation.json (per stage: episodes,
