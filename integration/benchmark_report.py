@@ -300,7 +300,8 @@ def render_ceiling(rec: dict, root: Path = ROOT) -> list[str]:
                   "The privileged expert (`flipper eval --policy expert`, policies/learning/expert.py) plans with the simulator itself: "
                   f"every 0.5 s it saves the episode, rolls `{ref}` and that plus nine flipper and compliance offsets 1.5 s ahead, "
                   "and drives with the best. It sees the true state and is not deployable; what it crosses is what a flipper "
-                  "controller on this robot can cross, the reference for every learned policy. The other rows are learned "
+                  "controller on this robot can cross (a lower bound: docs/expert_imitation.md says where it falls short), the "
+                  "reference for every learned policy. The other rows are learned "
                   "policies beside it (a student that `flipper imitate` taught: docs/expert_imitation.md). Success on each suite "
                   f"with the 95% Wilson interval, and episodes won / lost by seed against `{ref}` (exact McNemar p).")
     lines += ["| policy | " + " | ".join(f"{s}: success | tip-overs | stuck | won / lost (p)" for s in res["suites"]) + " |",
