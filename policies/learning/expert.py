@@ -19,6 +19,8 @@ The offsets are a fixed lattice rather than random draws, so an episode's result
 depends on its seed only, not on which worker ran it or in what order.  A restored
 episode steps bit for bit as it did after the save (TrackedRobotSim.save_state), so the
 rollout of the chosen candidate is exactly what the episode then does, up to the next plan.
+The price is that the driven episode restarts its contact solver cold at every plan, which
+changes the outcome where contacts are delicate, at trenches most (docs/expert_imitation.md).
 """
 
 from __future__ import annotations
