@@ -296,6 +296,8 @@ def render_ceiling(rec: dict, root: Path = ROOT) -> list[str]:
     ref = res["reference"]
     loaded = {(r["label"], r["suite"]): read(root / r["file"], r["command"]) for r in res["runs"]}
     labels = list(dict.fromkeys(r["label"] for r in res["runs"]))
+    specs = ", ".join(f"`{label}` = `{spec}`" for label, spec in dict.fromkeys((r["label"], r["policy"]) for r in res["runs"]))
+    dates = sorted(r["written"] for r in res["runs"])
     lines = _head("The expert's ceiling", rec,
                   "The privileged expert (`flipper eval --policy expert`, policies/learning/expert.py) plans with the simulator itself: "
                   f"every 0.5 s it saves the episode, rolls `{ref}` and that plus nine flipper and compliance offsets 1.5 s ahead, "
@@ -303,7 +305,9 @@ def render_ceiling(rec: dict, root: Path = ROOT) -> list[str]:
                   "controller on this robot can cross (a lower bound: docs/expert_imitation.md says where it falls short), the "
                   "reference for every learned policy. The other rows are learned "
                   "policies beside it (a student that `flipper imitate` taught: docs/expert_imitation.md). Success on each suite "
-                  f"with the 95% Wilson interval, and episodes won / lost by seed against `{ref}` (exact McNemar p).")
+                  f"with the 95% Wilson interval, and episodes won / lost by seed against `{ref}` (exact McNemar p). "
+                  "Files: benchmarks/eval/LABEL_SUITE.json, each the output of `flipper eval --policy SPEC --suite SUITE --workers 1 "
+                  f"--json FILE` ({specs}), written {dates[0]} to {dates[-1]}.")
     lines += ["| policy | " + " | ".join(f"{s}: success | tip-overs | stuck | won / lost (p)" for s in res["suites"]) + " |",
               "|---|" + "---|---|---|---|" * len(res["suites"])]
     for label in labels:
@@ -329,10 +333,6 @@ def render_ceiling(rec: dict, root: Path = ROOT) -> list[str]:
             n = next((x["episodes"] for x in fam if x), 0)
             cells.append(" / ".join(f"{100 * x['success_rate']:.0f}%" if x else "-" for x in fam) + f" ({n})")
         lines.append(f"| {f} | " + " | ".join(cells) + " |")
-    specs = ", ".join(f"`{label}` = `{spec}`" for label, spec in dict.fromkeys((r["label"], r["policy"]) for r in res["runs"]))
-    dates = sorted(r["written"] for r in res["runs"])
-    lines += ["", f"Files: benchmarks/eval/LABEL_SUITE.json, each the output of `flipper eval --policy SPEC --suite SUITE --workers 1 "
-              f"--json FILE` ({specs}), written {dates[0]} to {dates[-1]}."]
     return lines + [""]
 
 

@@ -264,4 +264,4 @@ def test_the_ceiling_shows_the_expert_and_students_paired_with_the_rules_and_by_
     assert expert.startswith("| expert | 90.0% (77-96) | 1 | 2 | ") and f"| {won} / {lost} (" in expert
     assert next(line for line in lines if line.startswith("| baseline-belly-push |")).endswith("| 1 | 2 | - |")
     assert "| stairs | 75% / 90% / 80% (20) |" in lines
-    assert "`student` = `runs/student`" in lines[-2]
+    assert "`student` = `runs/student`" in lines[2]
