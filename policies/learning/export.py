@@ -64,6 +64,21 @@ def _write_export(out_dir: str | Path, tensors: dict[str, np.ndarray], meta: dic
     return out
 
 
+def export_actor(network, out_dir: str | Path, builder: ObservationBuilder, mapping: ActionMapping, control_hz: float, robot,
+                 algo: str, observation_normalization: dict | None, training: dict) -> Path:
+    """Write a torch actor (Linear / ReLU / Tanh layers) trained outside stable-baselines3, such as
+    an imitation student, as an exported policy: no residual, no gate."""
+    tensors: dict[str, np.ndarray] = {}
+    meta = metadata_template(builder, mapping.spec, control_hz, robot)
+    meta["algo"] = algo
+    meta["network"] = _mlp_layers(network, "actor", tensors)
+    if observation_normalization is not None:
+        meta["observation_normalization"] = observation_normalization
+    meta["residual_scale"] = 0.0
+    meta["training"] = training
+    return _write_export(out_dir, tensors, meta)
+
+
 def export_model(
     model_path: str | Path,
     out_dir: str | Path,

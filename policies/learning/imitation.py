@@ -178,9 +178,14 @@ class Student:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         import torch
 
-        x = np.clip((np.asarray(obs, dtype=np.float64) - self.obs_mean) / np.sqrt(self.obs_var + NORM_EPSILON), -NORM_CLIP, NORM_CLIP)
+        x = normalise(np.asarray(obs, dtype=np.float64), self.obs_mean, self.obs_var)
         with torch.no_grad():
             return self.network(torch.as_tensor(x, dtype=torch.float32)).numpy()
+
+
+def normalise(obs: np.ndarray, mean: np.ndarray, var: np.ndarray) -> np.ndarray:
+    """Observations as the student sees them (and as the exported policy's runtime normalises them)."""
+    return np.clip((obs - mean) / np.sqrt(var + NORM_EPSILON), -NORM_CLIP, NORM_CLIP)
 
 
 def actor_mlp(obs_size: int, action_size: int, hidden: tuple[int, ...]):
@@ -219,7 +224,7 @@ def fit(demos: Demonstrations, builder, mapping, settings: CloningSettings | Non
     var = train_obs.var(axis=0)
 
     def norm(o: np.ndarray):
-        return torch.as_tensor(np.clip((o - mean) / np.sqrt(var + NORM_EPSILON), -NORM_CLIP, NORM_CLIP), dtype=torch.float32)
+        return torch.as_tensor(normalise(o, mean, var), dtype=torch.float32)
 
     x, y = norm(train_obs), torch.as_tensor(train_act, dtype=torch.float32)
     xv, yv = norm(obs[val]), torch.as_tensor(act[val], dtype=torch.float32)
@@ -252,18 +257,10 @@ def fit(demos: Demonstrations, builder, mapping, settings: CloningSettings | Non
 
 def export_student(student: Student, out_dir: str | Path, builder, mapping, control_hz: float, robot, training: dict) -> Path:
     """Write the student as an exported policy (policies.runtime: safetensors + JSON, no pickle)."""
-    from ..runtime.exported import metadata_template
-    from .export import _mlp_layers, _write_export
+    from .export import export_actor
 
-    tensors: dict[str, np.ndarray] = {}
-    meta = metadata_template(builder, mapping.spec, control_hz, robot)
-    meta["algo"] = "imitation"
-    meta["network"] = _mlp_layers(student.network, "actor", tensors)
-    meta["observation_normalization"] = {"mean": student.obs_mean.tolist(), "var": student.obs_var.tolist(),
-                                         "epsilon": NORM_EPSILON, "clip": NORM_CLIP}
-    meta["residual_scale"] = 0.0
-    meta["training"] = training
-    return _write_export(out_dir, tensors, meta)
+    normalization = {"mean": student.obs_mean.tolist(), "var": student.obs_var.tolist(), "epsilon": NORM_EPSILON, "clip": NORM_CLIP}
+    return export_actor(student.network, out_dir, builder, mapping, control_hz, robot, "imitation", normalization, training)
 
 
 # -- behaviour cloning, then DAgger ----------------------------------------------
