@@ -298,6 +298,24 @@ class FlipperEnv(gym.Env):
         """Free the engine's copy of a :meth:`save_state` (the state cannot be restored after)."""
         self.world.discard_state(state.world)
 
+    def continue_from(self, other: "FlipperEnv") -> None:
+        """Make this env's episode ``other``'s, as it stands now: its course, dynamics,
+        sensor noise and operator, its world (TrackedRobotSim.copy_state_from), the profile, the filters, the random stream and the counters.
+        ``other`` is only read, so a planner can try actions here while ``other`` drives on
+        untouched.  Both envs must share a robot and a config."""
+        if other.config != self.config:
+            raise ValueError("continue_from needs an env of the same config")
+        self.world.copy_state_from(other.world)
+        self.course, self.sample = other.course, other.sample
+        self.sensors.noise = other.sensors.noise
+        self.operator = copy.copy(other.operator)
+        self._latency_steps = other._latency_steps
+        self.trajectory.restore(other.trajectory.state())
+        self.estimator = copy.deepcopy(other.estimator, {id(other.robot): self.robot})
+        self.np_random.bit_generator.state = copy.deepcopy(other.np_random.bit_generator.state)
+        for name in _STEP_FIELDS:
+            setattr(self, name, copy.copy(getattr(other, name)))
+
     # -- internals ------------------------------------------------------------
     def _apply_due_commands(self) -> None:
         # Each queued command carries the physics step at which its latency has passed.

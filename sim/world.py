@@ -296,30 +296,61 @@ class TrackedRobotSim:
         if not self._exact_restore:
             self._exact_restore = True
             p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=self.client)
-        return WorldState(
-            bullet_id=p.saveState(physicsClientId=self.client),
-            python=(
-                list(self._track_cmd), list(self._track_vel), list(self._track_pos), self._prev_lin_vel, self._lin_vel,
-                self.time, self._torque_limit, list(self._flipper_force), self.traction.state(),
-            ),
-        )
+        return WorldState(bullet_id=p.saveState(physicsClientId=self.client), python=self._python_state())
 
     def restore_state(self, state: WorldState) -> None:
         """Go back to a :meth:`save_state` of this world (the same course and robot)."""
         p.restoreState(stateId=state.bullet_id, physicsClientId=self.client)
-        # saveState leaves out the contact manifolds, whose cached impulses warm-start the
-        # solver: re-adding the terrain to the broadphase drops them, so that every restore,
-        # the first as well, starts from the same (empty) caches.
-        for tid in self.terrain_ids:
-            p.setCollisionFilterGroupMask(tid, -1, TERRAIN_GROUP, ROBOT_GROUP | TERRAIN_GROUP, physicsClientId=self.client)
-        cmd, vel, pos, prev_lin, lin, t, limit, force, traction = state.python
+        self._drop_contact_caches()
+        self._set_python_state(state.python)
+
+    def discard_state(self, state: WorldState) -> None:
+        p.removeState(state.bullet_id, physicsClientId=self.client)
+
+    def copy_state_from(self, other: "TrackedRobotSim") -> None:
+        """Take ``other``'s world as it stands, to step on from there in this one: the same
+        course and dynamics (rebuilt here when they differ), the robot's pose, velocities and
+        joint states, and the Python side.  ``other`` is only read: its engine keeps its
+        contact caches, so the episode it drives goes on exactly as if never copied.  This
+        world starts with empty caches, so its steps stay close to ``other``'s, not equal.
+
+        (Through the body state rather than a .bullet file: pybullet caches a restored file
+        by its name for the life of the process.)"""
+        if self.robot is not other.robot:
+            raise ValueError("copy_state_from needs a world of the same robot description")
+        if self.course is not other.course or self.dynamics != other.dynamics:
+            self.reset_world(other.course, other.dynamics)
+        c, rid, oc, orid = self.client, self.robot_id, other.client, other.robot_id
+        pos, orn = p.getBasePositionAndOrientation(orid, physicsClientId=oc)
+        lin, ang = p.getBaseVelocity(orid, physicsClientId=oc)
+        p.resetBasePositionAndOrientation(rid, pos, orn, physicsClientId=c)
+        p.resetBaseVelocity(rid, lin, ang, physicsClientId=c)
+        joints = range(p.getNumJoints(orid, physicsClientId=oc))
+        for j, (q, qd, *_) in zip(joints, p.getJointStates(orid, joints, physicsClientId=oc)):
+            p.resetJointState(rid, j, q, qd, physicsClientId=c)
+        self._drop_contact_caches()
+        self._set_python_state(other._python_state())
+
+    def _python_state(self) -> tuple:
+        return (
+            list(self._track_cmd), list(self._track_vel), list(self._track_pos), self._prev_lin_vel, self._lin_vel,
+            self.time, self._torque_limit, list(self._flipper_force), self.traction.state(),
+        )
+
+    def _set_python_state(self, state: tuple) -> None:
+        cmd, vel, pos, prev_lin, lin, t, limit, force, traction = state
         self._track_cmd[:], self._track_vel[:], self._track_pos[:] = cmd, vel, pos
         self._prev_lin_vel, self._lin_vel, self.time = prev_lin, lin, t
         self._torque_limit, self._flipper_force = limit, list(force)
         self.traction.restore(traction)
 
-    def discard_state(self, state: WorldState) -> None:
-        p.removeState(state.bullet_id, physicsClientId=self.client)
+    def _drop_contact_caches(self) -> None:
+        # A restored state has no contact manifolds (whose cached impulses warm-start the
+        # solver) but the engine keeps the stale ones: re-adding the terrain to the
+        # broadphase drops them, so that every restore, the first as well, starts from the
+        # same (empty) caches.
+        for tid in self.terrain_ids:
+            p.setCollisionFilterGroupMask(tid, -1, TERRAIN_GROUP, ROBOT_GROUP | TERRAIN_GROUP, physicsClientId=self.client)
 
     @property
     def linear_acceleration(self) -> np.ndarray:

@@ -5,26 +5,29 @@ flipper controller can cross when it may look ahead by simulating.  It is not
 deployable (it needs the simulator's state and seconds of compute per second of
 driving); it answers ``flipper eval --policy expert`` and labels states for imitation.
 
-Every ``replan_every`` control steps it saves the episode (FlipperEnv.save_state: the
-engine, the belts, the set-point profile, the filters, the random stream) and rolls out
-candidate controllers for ``horizon`` steps from there, each the hand-made rules
-(baseline with belly push) plus a constant offset on the flipper targets and the
-compliance, a lattice of motion primitives.  It first rolls out the rules alone; when
-they make good progress without nearing a tip-over, it keeps them (most of a course
-needs no search).  Otherwise it rolls out every primitive and the last choice, and drives
-with the best until the next plan.  Rollouts see the true state: progress along the
-course, the goal, a tip-over, the peak pitch and roll.
+Every ``replan_every`` control steps it copies the episode into a twin env of the same
+config (FlipperEnv.continue_from: the engine's bodies, the belts, the set-point profile,
+the filters, the random stream), saves the twin there and rolls out candidate controllers
+for ``horizon`` steps from that save, each the hand-made rules (baseline with belly push)
+plus a constant offset on the flipper targets and the compliance, a lattice of motion
+primitives.  It first rolls out the rules alone; when they make good progress without
+nearing a tip-over, it keeps them (most of a course needs no search).  Otherwise it rolls
+out every primitive and the last choice, and drives with the best until the next plan.
+Rollouts see the true state: progress along the course, the goal, a tip-over, the peak
+pitch and roll.
 
-The offsets are a fixed lattice rather than random draws, so an episode's result
-depends on its seed only, not on which worker ran it or in what order.  A restored
-episode steps bit for bit as it did after the save (TrackedRobotSim.save_state), so the
-rollout of the chosen candidate is exactly what the episode then does, up to the next plan.
-The price is that the driven episode restarts its contact solver cold at every plan, which
-changes the outcome where contacts are delicate, at trenches most (docs/expert_imitation.md).
+The episode it drives is only read, never restored, so it runs on the same physics as
+every other policy's: a restore starts the contact solver cold, which changes the outcome
+where contacts are delicate (trench edges most).  The twin starts each plan cold, so a
+rollout predicts the episode closely, not exactly; within a plan every rollout starts from
+the same bits (TrackedRobotSim.save_state), so candidates differ by their actions only.
+The offsets are a fixed lattice rather than random draws, so an episode's result depends
+on its seed only, not on which worker ran it or in what order.
 """
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,7 +75,7 @@ class Rollout:
 
 
 class SamplingExpert:
-    """Planner on one FlipperEnv (the unwrapped env it drives); call it with the env's observation."""
+    """Planner for one FlipperEnv (the unwrapped env it drives, only read); call it with the env's observation."""
 
     blind = False
     residual_scale = 0.0
@@ -88,6 +91,15 @@ class SamplingExpert:
         self.plans = 0
         self.searches = 0  # plans where the rules alone were not kept
         self.rollout_steps = 0
+        self._twin = None  # the env rollouts run in, built at the first plan
+
+    def _twin_env(self):
+        if self._twin is None:
+            from ...sim.env import FlipperEnv
+
+            self._twin = FlipperEnv(self.env.config)
+            weakref.finalize(self, self._twin.close)
+        return self._twin
 
     def _act(self, obs: np.ndarray, offset) -> np.ndarray:
         a = np.asarray(self.rules(obs), dtype=np.float64)
@@ -97,8 +109,8 @@ class SamplingExpert:
         a[4] += off[2]
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
-    def _rollout(self, root, obs: np.ndarray, offset) -> Rollout:
-        env, s = self.env, self.settings
+    def _rollout(self, env, root, obs: np.ndarray, offset) -> Rollout:
+        s = self.settings
         env.restore_state(root)
         x0 = env.robot_x
         o = obs.copy()
@@ -115,12 +127,14 @@ class SamplingExpert:
         return Rollout(tuple(offset), float(env.robot_x - x0), bool(tipped), bool(goal), max_pitch, max_roll)
 
     def plan(self, obs: np.ndarray) -> np.ndarray:
-        """Choose the offset to drive with until the next plan; the episode is left as it was."""
-        env, s = self.env, self.settings
+        """Choose the offset to drive with until the next plan (the driven episode is not touched)."""
+        s = self.settings
+        env = self._twin_env()
+        env.continue_from(self.env)
         root = env.save_state()
         try:
             self.plans += 1
-            rules = self._rollout(root, obs, (0.0, 0.0, 0.0))
+            rules = self._rollout(env, root, obs, (0.0, 0.0, 0.0))
             wanted = s.keep_progress * env.operator.speed * s.horizon / self.control_hz
             if not rules.tipped and (rules.goal or rules.progress >= wanted) and rules.max_pitch < s.safe_pitch and rules.max_roll < s.safe_roll:
                 return np.zeros(3)
@@ -130,11 +144,10 @@ class SamplingExpert:
             last = tuple(float(v) for v in self.offset)
             if any(last) and last not in candidates:
                 candidates.append(last)
-            tried += [self._rollout(root, obs, c) for c in candidates]
+            tried += [self._rollout(env, root, obs, c) for c in candidates]
             best = max(tried, key=lambda r: r.score(s))  # (the first of equals: the rules)
             return np.asarray(best.offset, dtype=float)
         finally:
-            env.restore_state(root)
             env.discard_state(root)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -144,3 +157,4 @@ class SamplingExpert:
         if env.step_count % self.settings.replan_every == 0:
             self.offset = self.plan(np.asarray(obs, dtype=np.float32))
         return self._act(obs, self.offset)
+

@@ -16,6 +16,7 @@ from flipperctl.policies.learning.imitation import (
     record_episode,
 )
 from flipperctl.policies.runtime.registry import resolve
+from flipperctl.sim.env import FlipperEnv
 
 STEP_COURSE = {"terrain": "step_up", "difficulty": (0.3, 0.6)}  # about 230 steps an episode for the rules
 
@@ -60,23 +61,45 @@ def test_restored_episode_repeats_itself_bit_for_bit(env):
         u.discard_state(state)
 
 
-def test_a_plan_leaves_the_episode_where_it_was(env):
+def test_a_plan_leaves_the_driven_episode_untouched(env):
     u = env.unwrapped
     rules = resolve_policy("baseline-belly-push", env)
-    obs, _ = u.reset(seed=7)
-    obs = _drive(u, rules, obs, 60)[1][-1].copy()
-    state = u.save_state()
+    runs = []
+    for plan in (False, True):
+        obs, _ = u.reset(seed=7)
+        obs = _drive(u, rules, obs, 60)[1][-1].copy()
+        if plan:
+            expert = SamplingExpert(u, PlannerSettings(horizon=8, keep_progress=50.0))  # searches every primitive
+            expert.plan(obs)
+            assert expert.searches == 1 and u.step_count == 60
+        runs.append(_drive(u, rules, obs, 20)[0])
+    # The episode is only read (into the planner's twin), never restored: it steps on bit for bit.
+    assert np.array_equal(runs[0], runs[1])
+
+
+def test_a_twin_continues_the_episode_closely_and_refuses_another_config(env):
+    u = env.unwrapped
+    rules = resolve_policy("baseline-belly-push", env)
+    twin = FlipperEnv(u.config)
     try:
-        u.restore_state(state)
-        x_before, _ = _drive(u, rules, obs, 5)
-        u.restore_state(state)
-        expert = SamplingExpert(u, PlannerSettings(horizon=8))
-        expert.plan(obs)
-        assert u.step_count == 60
-        x_after, _ = _drive(u, rules, obs, 5)
-        assert np.array_equal(x_after, x_before)
+        for seed in (11, 12):  # the second episode has another course: the twin rebuilds its world
+            obs, _ = u.reset(seed=seed)
+            obs = _drive(u, rules, obs, 100)[1][-1].copy()
+            twin.continue_from(u)
+            assert twin.course is u.course and twin.step_count == u.step_count == 100
+            x_twin, o_twin = _drive(twin, rules, obs, 10)
+            x_env, o_env = _drive(u, rules, obs, 10)
+            # The twin's contact solver starts cold, so it follows closely, not exactly.
+            assert np.abs(x_twin - x_env).max() < 0.02
+            assert np.abs(o_twin[0] - o_env[0]).max() < 0.2
     finally:
-        u.discard_state(state)
+        twin.close()
+    other = FlipperEnv(u.config, terrain="flat")
+    try:
+        with pytest.raises(ValueError, match="same config"):
+            other.continue_from(u)
+    finally:
+        other.close()
 
 
 def test_expert_keeps_the_rules_where_they_progress_and_searches_where_they_stall(env):
