@@ -13,6 +13,7 @@ import pytest
 from flipperctl.hardware import HardwareConfig, HardwareConfigError
 from flipperctl.onboard.schema import Checked, ConfigError, load, origin, setting
 from flipperctl.policies.learning.evaluation import SUITE_DIR, load_suite, suite_seeds
+from flipperctl.policies.learning.recipe import RECIPE_DIR, Recipe
 from flipperctl.policies.learning.training import CONFIG_DIR, TrainConfig
 from flipperctl.policies.runtime.exported import SHIPPED_DIR
 from flipperctl.sim.config import TERRAIN_FAMILIES, EnvConfig
@@ -30,10 +31,15 @@ def _plain(cfg: TrainConfig) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
-def test_the_configs_are_one_base_per_algorithm_and_the_shipped_policies_configs():
-    assert {p.stem for p in CONFIG_DIR.glob("*.toml")} == BASES | set(SHIPPED_CONFIGS)
+def _recipe_configs() -> set[str]:
+    return {Recipe.load(p.stem).config for p in RECIPE_DIR.glob("*.toml")}
+
+
+def test_the_configs_are_one_base_per_algorithm_the_shipped_policies_and_the_recipes():
+    assert _recipe_configs(), "at least one recipe (policies/recipes/)"
+    assert {p.stem for p in CONFIG_DIR.glob("*.toml")} == BASES | set(SHIPPED_CONFIGS) | _recipe_configs()
     assert len(SHIPPED_CONFIGS["td3_ensemble"]) == 5
-    for name in SHIPPED_CONFIGS:
+    for name in set(SHIPPED_CONFIGS) | _recipe_configs():
         text = (CONFIG_DIR / f"{name}.toml").read_text()
         assert "\nextends = " in text, f"{name} states only what it changes from another config"
 
@@ -149,8 +155,11 @@ BAD_FILES = [
     ("hardware", '[bus]\nbitrate = 5\n', "bus.bitrate", "must be in [10000, 1000000]"),
     ("hardware", '[timing]\npolicy_runner = "gpu"\n', "timing.policy_runner", "one of process, thread"),
     ("hardware", '[nodes]\nimu = 200\n', "nodes.imu", "must be in [1, 127]"),
+    ("recipe", 'timesteps = 0\n', "timesteps", "must be >= 1, got 0"),
+    ("recipe", '[imitation]\ndifficulty = [0.9, 0.2]\n', "imitation.difficulty", "must have low <= high"),
+    ("recipe", 'config = "td3_nothing"\n', "config", "td3_nothing"),
 ]
-READERS = {"train": TrainConfig.load, "suite": load_suite, "env": EnvConfig.load, "hardware": HardwareConfig.load}
+READERS = {"train": TrainConfig.load, "suite": load_suite, "env": EnvConfig.load, "hardware": HardwareConfig.load, "recipe": Recipe.load}
 
 
 @pytest.mark.parametrize("kind, text, field, allowed", BAD_FILES)
@@ -168,7 +177,7 @@ def test_a_bad_field_names_the_file_the_field_and_what_is_allowed(tmp_path, kind
 @pytest.mark.parametrize("kind", sorted(READERS))
 def test_an_unknown_field_lists_the_allowed_ones_and_bad_toml_is_named(tmp_path, kind):
     path = tmp_path / "typo.toml"
-    head = {"train": 'algo = "td3"\n', "suite": '[[entry]]\nterrain = "flat"\n', "env": "", "hardware": ""}[kind]
+    head = {"train": 'algo = "td3"\n', "suite": '[[entry]]\nterrain = "flat"\n', "env": "", "hardware": "", "recipe": ""}[kind]
     path.write_text('colour = "red"\n' + head)
     with pytest.raises(ConfigError, match=rf"typo.toml: colour: unknown field; allowed: \w+"):
         READERS[kind](path)

@@ -10,6 +10,7 @@ import argparse
 import json
 import shlex
 import sys
+import time
 from pathlib import Path
 
 
@@ -41,7 +42,10 @@ def _demo(args) -> int:
 
 def _add_train(sub) -> None:
     p = sub.add_parser("train", help="train an A2C or TD3 flipper policy with stable-baselines3", description="Train a policy; checkpoints, TensorBoard logs and held-out evaluations go to --out.")
-    p.add_argument("--algo", choices=["a2c", "td3"], required=True, help="learning algorithm")
+    p.add_argument("--algo", choices=["a2c", "td3"], default=None, help="learning algorithm (required without --recipe)")
+    p.add_argument("--recipe", default=None, metavar="NAME",
+                   help="make a policy from nothing by a recipe (policies/recipes/NAME.toml): the expert's demonstrations, imitation, "
+                        "TD3 fine-tuning, the held-out choice of checkpoint; --out and --seed apply, the recipe states the rest")
     p.add_argument("--config", default=None, help="hyperparameter TOML file, or the name of a shipped one (a2c, td3); default: the algo's")
     p.add_argument("--env", default=None, help="environment id (default: the config's, Flipper-Mixed-v0)")
     p.add_argument("--reward", default=None, choices=["sparse", "dense", "shaped", "custom"], help="reward preset (default: the config's)")
@@ -54,6 +58,8 @@ def _add_train(sub) -> None:
                    help="stop at this environment step, where a run's wall-time limit stopped it (reproduces that run's final model exactly)")
     p.add_argument("--n-envs", type=int, default=None, help="parallel environments (default: the config's)")
     p.add_argument("--no-randomization", action="store_true", help="train with domain randomisation off")
+    p.add_argument("--init-policy", default=None, metavar="POLICY",
+                   help="TD3: start the actor from this exported policy (a `flipper imitate` stage) and keep its observation normalisation")
     p.add_argument("--plant", default=None, metavar="PLANT", help="train (and pick checkpoints) on a plant file's dynamics and sensors, laid over the "
                    "config's: `flipper identify`'s output centres the randomisation on the identified robot; or a shipped plant's name (sim/plants)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -63,6 +69,10 @@ def _add_train(sub) -> None:
 def _train(args) -> int:
     from ..policies.learning.training import TrainConfig, train
 
+    if args.recipe is not None:
+        return _train_recipe(args)
+    if args.algo is None:
+        raise SystemExit("error: flipper train needs --algo (a2c or td3), or --recipe NAME")
     cfg = TrainConfig.load(args.config or args.algo)
     if cfg.algo != args.algo:
         raise SystemExit(f"error: config {args.config} is for {cfg.algo}, not {args.algo}")
@@ -72,6 +82,8 @@ def _train(args) -> int:
         cfg.n_envs = args.n_envs
     if args.no_randomization:
         cfg.env_kwargs = dict(cfg.env_kwargs, randomize=False)
+    if args.init_policy is not None:
+        cfg.init_policy = args.init_policy
     if args.plant:
         from ..onboard.schema import merge
 
@@ -89,6 +101,21 @@ def _train(args) -> int:
         stop_at_step=args.stop_at_step,
     )
     print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _train_recipe(args) -> int:
+    from ..policies.learning.recipe import run_recipe
+
+    given = [flag for flag, value in (("--algo", args.algo), ("--config", args.config), ("--env", args.env), ("--reward", args.reward),
+                                      ("--resume", args.resume), ("--init-policy", args.init_policy), ("--plant", args.plant),
+                                      ("--no-randomization", args.no_randomization), ("--n-envs", args.n_envs)) if value]
+    if given:
+        raise SystemExit(f"error: --recipe states the training itself; drop {', '.join(given)}")
+    t0 = time.time()
+    record = run_recipe(args.recipe, args.out, seed=args.seed, command=args.command_line, progress_bar=not args.no_progress,
+                        log=lambda line: print(f"[{(time.time() - t0) / 60:5.1f} min] {line}", flush=True))
+    print(json.dumps({k: record[k] for k in ("policy", "chosen_checkpoint", "wall_minutes")}, indent=2))
     return 0
 
 

@@ -146,7 +146,8 @@ class HeldOutEvalCallback(BaseCallback):
 
 
 class RewardTermLogger(BaseCallback):
-    """Logs the mean of every reward term per episode (info["reward_terms"])."""
+    """Logs the mean of every reward term per episode (info["reward_terms"]), and the terrain
+    curriculum's levels where there is one."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -164,6 +165,8 @@ class RewardTermLogger(BaseCallback):
                 for k, v in self._sums[i].items():
                     self.logger.record_mean(f"reward_terms/{k}", v)
                 self._sums[i] = defaultdict(float)
+                for k, v in info.get("curriculum_levels", {}).items():  # curriculum.TerrainCurriculum
+                    self.logger.record_mean(f"curriculum/{k}", v)
         return True
 
 
@@ -203,7 +206,8 @@ class StepLimitCallback(BaseCallback):
 
 
 class ActorWarmupCallback(BaseCallback):
-    """Trains only the critic for the first ``steps`` environment steps (A2C).
+    """Trains only the critic for the first ``steps`` environment steps (A2C, and TD3 started
+    from a student: policies.learning.finetune).
 
     A residual policy starts as the baseline controller, but its critic starts
     random: the first advantages are noise, and RMSprop turns even a small noisy
@@ -221,6 +225,8 @@ class ActorWarmupCallback(BaseCallback):
         self.frozen = False
 
     def _actor_parameters(self) -> list:
+        if hasattr(self.model, "actor"):  # TD3 (its target actor follows by Polyak averaging)
+            return list(self.model.actor.parameters())
         policy = self.model.policy
         params = list(policy.action_net.parameters()) + list(policy.mlp_extractor.policy_net.parameters())
         if isinstance(getattr(policy, "log_std", None), torch.nn.Parameter):
@@ -240,3 +246,39 @@ class ActorWarmupCallback(BaseCallback):
         if self.frozen and self.num_timesteps >= self.steps:
             self._set_frozen(False)
         return True
+
+
+class TipOverConstraint(BaseCallback):
+    """A tip-over priced by a Lagrange multiplier: the constraint is a tip-over rate per episode
+    of at most ``limit``.  After each ``window`` finished episodes the multiplier moves by
+    ``rate`` x (measured rate - limit), never below zero, and the reward's ``tipped`` weight
+    becomes ``base - multiplier`` in every training env (RewardWrapper.set_weight): gradient
+    ascent on the dual of the constrained problem, as in Lagrangian safe RL (Ray, Achiam and
+    Amodei, 2019).  Logs constraint/tip_rate and constraint/multiplier.  A resumed run starts
+    the multiplier from zero again."""
+
+    def __init__(self, limit: float, base_weight: float, path: Path | None = None, rate: float = 20.0, window: int = 20) -> None:
+        super().__init__()
+        self.limit, self.base_weight, self.rate, self.window = limit, base_weight, rate, window
+        self.path = None if path is None else Path(path)  # the history, as JSON, at the end of training
+        self.multiplier = 0.0
+        self._ends: list[bool] = []
+        self.history: list[dict] = []
+
+    def _on_step(self) -> bool:
+        for done, info in zip(self.locals["dones"], self.locals["infos"]):
+            if done:
+                self._ends.append(bool(info.get("tipped", False)))
+        if len(self._ends) >= self.window:
+            tip_rate = float(np.mean(self._ends))
+            self._ends.clear()
+            self.multiplier = max(0.0, self.multiplier + self.rate * (tip_rate - self.limit))
+            self.training_env.env_method("set_weight", "tipped", self.base_weight - self.multiplier)
+            self.logger.record("constraint/tip_rate", tip_rate)
+            self.logger.record("constraint/multiplier", self.multiplier)
+            self.history.append({"timesteps": int(self.num_timesteps), "tip_rate": tip_rate, "multiplier": self.multiplier})
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.path is not None:
+            self.path.write_text(json.dumps({"limit": self.limit, "base_weight": self.base_weight, "history": self.history}, indent=1))

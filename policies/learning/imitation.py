@@ -26,8 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ...onboard.schema import Checked, setting
+from ...sim.config import TERRAIN_FAMILIES
+
 DEMO_SEED = 200000  # demonstrations: seeds of their own, shared with no suite (suites use 10000-70000)
-DAGGER_SEED_STRIDE = 10000  # DAgger iteration k draws its courses from DEMO_SEED + k * this
+DAGGER_SEED_STRIDE = 10000  # DAgger iteration k draws its courses from ImitationSettings.first_seed + k * this
 NORM_CLIP = 10.0  # normalised observations are clipped to +- this, as VecNormalize does
 NORM_EPSILON = 1e-8
 RECORD_CHUNK = 5  # episodes a worker records with one env (an env costs about a second to build)
@@ -155,14 +158,14 @@ def record(teacher_spec: str, seeds: list[int], driver_spec: str | None = None, 
 
 # -- the student network ---------------------------------------------------------
 @dataclass(frozen=True)
-class CloningSettings:
-    hidden: tuple[int, ...] = (256, 256)  # the shape of the TD3 actors this package trains
-    epochs: int = 30
-    batch_size: int = 256
-    learning_rate: float = 1e-3
-    weight_decay: float = 1e-5
+class CloningSettings(Checked):
+    hidden: tuple[int, ...] = setting((256, 256), low=1, min_length=1)  # the shape of the TD3 actors this package trains
+    epochs: int = setting(30, low=1)
+    batch_size: int = setting(256, low=1)
+    learning_rate: float = setting(1e-3, above=0.0)
+    weight_decay: float = setting(1e-5, low=0.0)
     mirror: bool = True  # learn every sample mirrored as well (the robot is left-right symmetric)
-    validation_share: float = 0.1  # episodes held out of the fit, to report the loss on states it did not see
+    validation_share: float = setting(0.1, low=0.0, high=0.5)  # episodes held out of the fit, to report the loss on states it did not see
     seed: int = 0
 
 
@@ -265,14 +268,16 @@ def export_student(student: Student, out_dir: str | Path, builder, mapping, cont
 
 # -- behaviour cloning, then DAgger ----------------------------------------------
 @dataclass(frozen=True)
-class ImitationSettings:
+class ImitationSettings(Checked):
     teacher: str = "expert"
-    terrain: str = "mixed"
-    difficulty: tuple[float, float] = (0.0, 1.0)
-    episodes: int = 60  # demonstrations by the teacher driving
-    dagger_iterations: int = 2
-    dagger_episodes: int = 30  # per iteration, the student driving and the teacher labelling
-    workers: int = 1
+    terrain: str = setting("mixed", choices=TERRAIN_FAMILIES)
+    difficulty: tuple[float, float] = setting((0.0, 1.0), low=0.0, high=1.0, ordered=True)
+    episodes: int = setting(60, low=1)  # demonstrations by the teacher driving
+    dagger_iterations: int = setting(2, low=0)
+    dagger_episodes: int = setting(30, low=1)  # per iteration, the student driving and the teacher labelling
+    workers: int = setting(1, low=1)
+    # The demonstrations' first seed; DAgger iteration k draws from first_seed + k * DAGGER_SEED_STRIDE.
+    first_seed: int = setting(DEMO_SEED, low=DEMO_SEED)
     cloning: CloningSettings = field(default_factory=CloningSettings)
 
 
@@ -291,6 +296,7 @@ def imitate(out_dir: str | Path, settings: ImitationSettings | None = None, log:
     probe.close()
     started = time.time()
     stages: list[dict] = []
+    students: list[dict] = []  # when each stage's student was exported
 
     course = {"terrain": s.terrain, "difficulty": tuple(s.difficulty)}
 
@@ -303,7 +309,8 @@ def imitate(out_dir: str | Path, settings: ImitationSettings | None = None, log:
 
         return show
 
-    seeds = list(range(DEMO_SEED, DEMO_SEED + s.episodes))
+    s.validate()
+    seeds = list(range(s.first_seed, s.first_seed + s.episodes))
     demos, recs = record(s.teacher, seeds, workers=s.workers, env=course, progress=bar(f"demonstrations by {s.teacher}", len(seeds)))
     stages.append(_stage_row(0, "teacher", recs, len(demos), started))
     driver_dir = None
@@ -313,18 +320,21 @@ def imitate(out_dir: str | Path, settings: ImitationSettings | None = None, log:
         training = {"method": "behaviour cloning" if k == 0 else f"DAgger iteration {k}", "command": command, "settings": asdict(s),
                     "samples": len(demos), "wall_seconds": time.time() - started, "fit": student.history[-1]}
         export_student(student, stage_dir, builder, mapping, hz, robot, training)
+        students.append({"stage": k, "folder": str(stage_dir), "wall_seconds": time.time() - started})
         log(f"stage {k}: {len(demos)} samples, validation mse {student.history[-1]['validation_mse']}")
         driver_dir = stage_dir
         if k == s.dagger_iterations:
             break
-        seeds = list(range(DEMO_SEED + (k + 1) * DAGGER_SEED_STRIDE, DEMO_SEED + (k + 1) * DAGGER_SEED_STRIDE + s.dagger_episodes))
+        first = s.first_seed + (k + 1) * DAGGER_SEED_STRIDE
+        seeds = list(range(first, first + s.dagger_episodes))
         more, recs = record(s.teacher, seeds, driver_spec=str(stage_dir), workers=s.workers, env=course,
                             progress=bar(f"DAgger {k + 1}: student driving", len(seeds)))
         stages.append(_stage_row(k + 1, f"stage_{k}", recs, len(more), started))
         demos = demos + more
     demos.save(out / "demonstrations.npz")
     final = export_student(student, out, builder, mapping, hz, robot, dict(training, stages=stages))
-    (out / "imitation.json").write_text(json.dumps({"command": command, "settings": asdict(s), "stages": stages, "final": str(driver_dir)}, indent=1))
+    (out / "imitation.json").write_text(json.dumps({"command": command, "settings": asdict(s), "stages": stages, "students": students,
+                                                         "final": str(driver_dir)}, indent=1))
     return final
 
 

@@ -136,6 +136,12 @@ class RewardWrapper(gym.Wrapper):
         self.gamma = self.config.gamma
         self._phi = 0.0
 
+    def set_weight(self, term: str, weight: float) -> None:
+        """Change one term's weight from the next step on (a constraint's multiplier moves it)."""
+        if term not in TERMS:
+            raise ValueError(f"unknown reward term {term!r}; allowed: {', '.join(TERMS)}")
+        self.weights[term] = float(weight)
+
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
         self._phi = potential(info)

@@ -35,6 +35,7 @@ import numpy as np
 
 from ...onboard.schema import Checked, ConfigError, extends_finder, load, named_file, setting
 from ..runtime.gates import GATES
+from .curriculum import CurriculumConfig
 from .rewards import PRESETS, RESIDUAL_TERMS, RewardConfig, RewardWrapper
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
@@ -78,8 +79,20 @@ class TrainConfig(Checked):
     # Zero the policy's output layer at the start, so a residual policy begins as
     # exactly the baseline controller and exploration noise is the only deviation.
     zero_init_output: bool = False
-    # A2C: train only the critic for this many steps first (callbacks.ActorWarmupCallback).
+    # Train only the critic for this many steps first (callbacks.ActorWarmupCallback): A2C, and
+    # TD3 whose actor starts from init_policy.
     actor_warmup_steps: int = setting(0, low=0)
+    # TD3: start the actor from an exported policy (an imitation student, policies.learning.finetune),
+    # keeping its observation normalisation; a path, or None for random weights.
+    init_policy: str | None = None
+    # TD3 with init_policy: keep the actor near the student's actions, TD3+BC's loss with this
+    # alpha (finetune.add_policy_anchor; smaller holds it closer); None: no anchor.
+    anchor_alpha: float | None = setting(None, above=0.0)
+    # A terrain curriculum for the training envs (policies.learning.curriculum); no terrains: none.
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    # A tip-over rate per training episode to keep to, by a Lagrange multiplier on the reward's
+    # tipped weight (callbacks.TipOverConstraint); None: the weight stays fixed.
+    tip_rate_limit: float | None = setting(None, low=0.0, high=1.0)
     # TD3: weight of mean(u^2) added to the actor's loss, u its output before the tanh
     # (add_pre_tanh_penalty); 0 leaves SB3's loss as it is.
     pre_tanh_penalty: float = setting(0.0, low=0.0)
@@ -110,10 +123,17 @@ class TrainConfig(Checked):
 
         if self.env not in all_ids():
             raise ConfigError("env", f"must be one of {', '.join(all_ids())}; got {self.env!r}")
-        for name, algo, why in (("actor_warmup_steps", "a2c", "TD3 has policy_delay"), ("pre_tanh_penalty", "td3", "its actor ends in a tanh"),
-                                ("mirror_augment", "td3", "it fills a replay buffer")):
+        for name, algo, why in (("pre_tanh_penalty", "td3", "its actor ends in a tanh"), ("mirror_augment", "td3", "it fills a replay buffer"),
+                                ("init_policy", "td3", "a student's network is a TD3 actor's shape")):
             if getattr(self, name) and self.algo != algo:
                 raise ConfigError(name, f"is for algo {algo!r} ({why}); got algo {self.algo!r}")
+        if self.init_policy:
+            if self.residual_scale > 0:
+                raise ConfigError("init_policy", f"starts a policy that acts alone; got residual_scale {self.residual_scale}")
+            if not self.normalize_obs:
+                raise ConfigError("init_policy", "needs normalize_obs = true (the policy's own normalisation is applied there)")
+            if not Path(self.init_policy).is_dir():
+                raise ConfigError("init_policy", f"must be the folder of an exported policy; {self.init_policy!r} is none")
         allowed = hyperparameter_names(self.algo)
         for key in self.hyperparams:
             if key not in allowed:
@@ -122,6 +142,10 @@ class TrainConfig(Checked):
             raise ConfigError("hyperparams.n_steps", f"(TD3's n-step returns) must be an integer >= 1; got {self.hyperparams['n_steps']!r}")
         if self.residual_gate is not None and self.residual_scale <= 0:
             raise ConfigError("residual_gate", f"{self.residual_gate!r} needs a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
+        try:
+            self.curriculum.validate()
+        except ConfigError as exc:
+            raise exc.within("curriculum") from None
         if self.baseline_belly_push and self.residual_scale <= 0:
             raise ConfigError("baseline_belly_push", f"is for a residual policy (residual_scale > 0); got residual_scale {self.residual_scale}")
         try:
@@ -194,7 +218,7 @@ def _schedule(value: Any) -> Any:
 
 
 def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwargs: dict, monitor_dir: str | None = None, residual_scale: float = 0.0, residual_gate: str | None = None,
-                belly_push: bool = False):
+                belly_push: bool = False, curriculum: CurriculumConfig | None = None):
     """A picklable factory for one training environment."""
 
     def _init() -> gym.Env:
@@ -202,6 +226,10 @@ def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwa
         from stable_baselines3.common.monitor import Monitor
 
         env = gym.make(env_id, **env_kwargs)
+        if curriculum is not None and curriculum.terrains:
+            from .curriculum import TerrainCurriculum
+
+            env = TerrainCurriculum(env, curriculum)
         if residual_scale > 0:
             from .residual import ResidualActionWrapper
 
@@ -239,7 +267,7 @@ def training_envs(config: TrainConfig, env_id: str, seed: int, reward_cfg: Rewar
 
     train_kwargs = {**config.env_kwargs, **config.train_env_kwargs}
     fns = [make_env_fn(env_id, seed * 1000, i, reward_cfg, train_kwargs, residual_scale=config.residual_scale, residual_gate=config.residual_gate,
-                       belly_push=config.baseline_belly_push) for i in range(config.n_envs)]
+                       belly_push=config.baseline_belly_push, curriculum=config.curriculum) for i in range(config.n_envs)]
     return SubprocVecEnv(fns, start_method="spawn") if config.vec_env == "subproc" and config.n_envs > 1 else DummyVecEnv(fns)
 
 
@@ -265,11 +293,13 @@ def train(
     from stable_baselines3.common.vec_env import VecNormalize
 
     from .exploration import make_action_noise
-    from .callbacks import ActorWarmupCallback, HeldOutEvalCallback, RewardTermLogger, StepLimitCallback, TimeLimitCallback, VecCheckpointCallback
+    from .callbacks import ActorWarmupCallback, HeldOutEvalCallback, RewardTermLogger, StepLimitCallback, TimeLimitCallback, TipOverConstraint, VecCheckpointCallback
     from .held_out import eval_worker_count
 
     torch.set_num_threads(1)  # two cores: env workers and the learner share them
     config.validate()
+    if config.anchor_alpha is not None and not config.init_policy:  # (a config may leave the policy to the command line)
+        raise ConfigError("anchor_alpha", "keeps the actor near init_policy, and there is none (flipper train --init-policy POLICY)")
     env_id = env_id or config.env
     reward_name = reward or config.reward
     out = Path(out_dir)
@@ -289,7 +319,7 @@ def train(
         saved_stats = checkpoint_files(out, latest[1])[1] if latest is not None else None
         if saved_stats is not None and saved_stats.exists():
             venv = VecNormalize.load(str(saved_stats), venv)
-            venv.training = True
+            venv.training = not config.init_policy  # a student's statistics stay fixed
         else:
             venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0, gamma=gamma)
 
@@ -300,6 +330,12 @@ def train(
     elif correlation_steps != 1:
         raise ValueError("action_noise_correlation_steps needs action_noise_sigma")
     policy_kwargs = hp.pop("policy_kwargs", {})
+    if config.init_policy:
+        from .finetune import student_hidden
+
+        hidden = student_hidden(config.init_policy)
+        if policy_kwargs.setdefault("net_arch", hidden) != hidden:
+            raise ConfigError("hyperparams.policy_kwargs.net_arch", f"must be the init_policy's hidden layers {hidden}; got {policy_kwargs['net_arch']}")
     if config.mirror_augment:
         from .mirror import MirroredNStepReplayBuffer, MirroredReplayBuffer
 
@@ -325,8 +361,16 @@ def train(
         done = 0
         if config.zero_init_output:
             zero_output_layer(model)
+        if config.init_policy:
+            from .finetune import initialise_from_policy
+
+            initialise_from_policy(model, venv if isinstance(venv, VecNormalize) else None, config.init_policy)
     if config.pre_tanh_penalty:  # a hook is not saved with the model: add it to a resumed one too
         add_pre_tanh_penalty(model, config.pre_tanh_penalty)
+    if config.anchor_alpha is not None:  # (likewise)
+        from .finetune import add_policy_anchor
+
+        add_policy_anchor(model, config.init_policy, config.anchor_alpha)
     meta = {
         "command": command,
         "algo": config.algo,
@@ -337,7 +381,7 @@ def train(
         "seed": seed,
         "timesteps": timesteps,
         "stop_at_step": stop_at_step,
-        "config": {k: (v if not callable(v) else str(v)) for k, v in config.__dict__.items()},
+        "config": config.to_dict(),
         "versions": _versions(),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
         "started_unix": round(time.time(), 1),  # the evaluations' wall_time counts from here (learning curves against wall-clock time)
@@ -352,6 +396,8 @@ def train(
     ]
     if config.actor_warmup_steps:
         callbacks.append(ActorWarmupCallback(config.actor_warmup_steps))
+    if config.tip_rate_limit is not None:
+        callbacks.append(TipOverConstraint(config.tip_rate_limit, reward_cfg.resolved().get("tipped", 0.0), out / "constraint.json"))
     if config.max_minutes:
         callbacks.append(TimeLimitCallback(config.max_minutes * 60.0))
     if stop_at_step is not None:

@@ -166,13 +166,6 @@ def test_actor_warmup_trains_only_the_critic_until_its_step():
         env.close()
 
 
-def test_actor_warmup_is_refused_for_td3(tmp_path):
-    path = tmp_path / "warm.toml"
-    path.write_text(TINY.replace('reward = "dense"', 'reward = "dense"\nactor_warmup_steps = 100'))
-    with pytest.raises(ValueError, match="actor_warmup_steps: is for algo 'a2c'"):
-        TrainConfig.load(path)
-
-
 def test_train_env_kwargs_reach_only_the_training_envs(tmp_path, monkeypatch):
     """A harder training range must not move the held-out evaluation that picks checkpoints."""
     from flipperctl.policies.learning import callbacks, training
