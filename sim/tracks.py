@@ -88,6 +88,9 @@ class TrackTraction:
         # Along-belt force of the ground on the robot per side (N), positive along the
         # belt's forward drive: the drive torque is this times the sprocket radius.
         self.last_belt_force = np.zeros(2)
+        # The belt contacts the next apply() reads instead of the engine's: set by restore(), as
+        # a restored engine has dropped them (its contact manifolds) until it steps again.
+        self._restored_contacts: list | None = None
 
     def set_params(self, params: TractionParams) -> None:
         """Change the contact parameters (domain randomisation does this per episode)."""
@@ -104,21 +107,33 @@ class TrackTraction:
     def reset(self) -> None:
         self.track_speed[:] = [0.0, 0.0]
         self._prev = _NO_BRISTLES
+        self._restored_contacts = None
         self.last_contact_count = 0
         self.last_belt_slip[:] = 0.0
         self.last_belt_force[:] = 0.0
 
     def state(self) -> tuple:
-        """The bristle stretch at the last contacts and the latest outputs, for :meth:`restore`."""
-        return (list(self.track_speed), self._prev.copy(), self.last_contact_count, self.last_belt_slip.copy(), self.last_belt_force.copy())
+        """The bristle stretch at the last contacts, the belt contacts the next step would read
+        (the engine's, as of now) and the latest outputs, for :meth:`restore`."""
+        contacts = self._restored_contacts if self._restored_contacts is not None else self._belt_contacts()
+        return (list(self.track_speed), self._prev.copy(), list(contacts), self.last_contact_count, self.last_belt_slip.copy(), self.last_belt_force.copy())
 
     def restore(self, state: tuple) -> None:
-        speed, prev, count, slip, force = state
+        """Go back to a :meth:`state`.  The engine it was taken from had the belt contacts of its
+        last step; a restored engine has none until it steps, so the next :meth:`apply` reads the
+        saved ones.  Without them the first step after a restore applies no belt force and loses
+        every bristle's stretch, which lets a robot held by its belts on a slope or an edge slip."""
+        speed, prev, contacts, count, slip, force = state
         self.track_speed[:] = speed
         self._prev = prev.copy()
+        self._restored_contacts = list(contacts)
         self.last_contact_count = count
         self.last_belt_slip[:] = slip
         self.last_belt_force[:] = force
+
+    def _belt_contacts(self) -> list:
+        side_of = self.link_side
+        return [ct for ct in p.getContactPoints(bodyA=self.robot_id, physicsClientId=self.client) if ct[9] > 0.0 and ct[3] in side_of]
 
     def set_track_speeds(self, left: float, right: float) -> None:
         self.track_speed[0] = float(left)
@@ -133,8 +148,10 @@ class TrackTraction:
         """
         c = self.client
         rid = self.robot_id
-        side_of = self.link_side
-        contacts = [ct for ct in p.getContactPoints(bodyA=rid, physicsClientId=c) if ct[9] > 0.0 and ct[3] in side_of]
+        if self._restored_contacts is not None:
+            contacts, self._restored_contacts = self._restored_contacts, None
+        else:
+            contacts = self._belt_contacts()
         n = len(contacts)
         self.last_contact_count = n
         if n == 0:
