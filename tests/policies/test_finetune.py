@@ -35,12 +35,6 @@ def student_dir(tmp_path_factory):
     return out
 
 
-def _finetune_config(tmp_path, student_dir, extra: str = "") -> TrainConfig:
-    path = tmp_path / "finetune.toml"
-    path.write_text(TINY.replace('reward = "dense"', f'reward = "dense"\ninit_policy = "{student_dir}"\nactor_warmup_steps = 250\n{extra}'))
-    return TrainConfig.load(path)
-
-
 def test_actor_starts_as_the_student_with_its_normalisation(student_dir):
     from stable_baselines3 import TD3
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -68,13 +62,15 @@ def test_actor_starts_as_the_student_with_its_normalisation(student_dir):
 def test_finetuning_holds_the_actor_until_the_warmup_then_trains_it(tmp_path, student_dir):
     from stable_baselines3 import TD3
 
-    cfg = _finetune_config(tmp_path, student_dir, "tip_rate_limit = 0.1")
-    train(cfg, tmp_path / "held", seed=0, timesteps=240, progress_bar=False)
-    train(cfg, tmp_path / "moved", seed=0, timesteps=400, progress_bar=False)
+    path = tmp_path / "finetune.toml"
+    path.write_text(TINY.replace('reward = "dense"', f'reward = "dense"\ninit_policy = "{student_dir}"\nactor_warmup_steps = 250\ntip_rate_limit = 0.1')
+                    .replace("checkpoint_every = 500", "checkpoint_every = 200"))
+    cfg = TrainConfig.load(path)
+    train(cfg, tmp_path / "moved", seed=0, timesteps=350, progress_bar=False)
     student = [torch.as_tensor(w) for w in _student_tensors(student_dir)]
-    held = TD3.load(str(tmp_path / "held" / "final_model.zip"), device="cpu")
+    held = TD3.load(str(tmp_path / "moved" / "checkpoints" / "model_200_steps.zip"), device="cpu")
     moved = TD3.load(str(tmp_path / "moved" / "final_model.zip"), device="cpu")
-    assert all(torch.equal(a, b) for a, b in zip(_actor_tensors(held), student))  # critic only, 140 gradient steps
+    assert all(torch.equal(a, b) for a, b in zip(_actor_tensors(held), student))  # critic only, 100 gradient steps
     assert not all(torch.equal(a, b) for a, b in zip(_actor_tensors(moved), student))
     import pickle  # the run's own normalisation file (SB3 writes it with pickle)
 
@@ -218,9 +214,9 @@ def test_recipe_makes_a_policy_from_nothing_with_its_learning_curve(tmp_path):
     from flipperctl.tools.cli import main
 
     config = tmp_path / "tiny.toml"
-    config.write_text(TINY.replace('reward = "dense"', 'reward = "dense"\nactor_warmup_steps = 100\nanchor_alpha = 2.5').replace("eval_every = 1000", "eval_every = 200"))
+    config.write_text(TINY.replace('reward = "dense"', 'reward = "dense"\nactor_warmup_steps = 100\nanchor_alpha = 2.5').replace("eval_every = 1000", "eval_every = 150"))
     recipe = tmp_path / "tiny_recipe.toml"
-    recipe.write_text(f'config = "{config}"\ntimesteps = 400\nworkers = 1\n[imitation]\nteacher = "baseline-belly-push"\nterrain = "flat"\n'
+    recipe.write_text(f'config = "{config}"\ntimesteps = 300\nworkers = 1\n[imitation]\nteacher = "baseline-belly-push"\nterrain = "flat"\n'
                       'episodes = 2\ndagger_iterations = 1\ndagger_episodes = 1\n[imitation.cloning]\nhidden = [32, 32]\nepochs = 2\n')
     out = tmp_path / "made"
     assert main(["train", "--recipe", str(recipe), "--out", str(out), "--seed", "1", "--no-progress"]) == 0
@@ -230,7 +226,7 @@ def test_recipe_makes_a_policy_from_nothing_with_its_learning_curve(tmp_path):
     assert phases == ["imitation", "imitation", "fine-tuning", "fine-tuning"]
     minutes = [p["minutes"] for p in record["curve"]]
     assert minutes == sorted(minutes) and minutes[0] > 0
-    assert record["chosen_checkpoint"] in (200, 400)
+    assert record["chosen_checkpoint"] in (150, 300)
     assert (out / "learning_curve.png").stat().st_size > 10_000
     load_policy(out / "policy")  # the export: safe format, this robot
     student = json.loads((out / "student" / "imitation.json").read_text())
