@@ -128,6 +128,8 @@ class TrainConfig(Checked):
             if getattr(self, name) and self.algo != algo:
                 raise ConfigError(name, f"is for algo {algo!r} ({why}); got algo {self.algo!r}")
         if self.init_policy:
+            if self.zero_init_output:
+                raise ConfigError("zero_init_output", "would zero the output layer of the init_policy's network; leave it false with init_policy")
             if self.residual_scale > 0:
                 raise ConfigError("init_policy", f"starts a policy that acts alone; got residual_scale {self.residual_scale}")
             if not self.normalize_obs:
