@@ -300,8 +300,8 @@ class FlipperEnv(gym.Env):
 
     def continue_from(self, other: "FlipperEnv") -> None:
         """Make this env's episode ``other``'s, as it stands now: its course, dynamics,
-        sensor noise and operator, its world (TrackedRobotSim.copy_state_from), the profile, the filters, the random stream and the counters.
-        ``other`` is only read, so a planner can try actions here while ``other`` drives on
+        sensor noise and operator, its world (TrackedRobotSim.copy_state_from), the profile,
+        the filters, the random stream and the counters.  ``other`` is only read, so a planner can try actions here while ``other`` drives on
         untouched.  Both envs must share a robot and a config."""
         if other.config != self.config:
             raise ValueError("continue_from needs an env of the same config")

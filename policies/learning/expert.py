@@ -157,4 +157,3 @@ class SamplingExpert:
         if env.step_count % self.settings.replan_every == 0:
             self.offset = self.plan(np.asarray(obs, dtype=np.float32))
         return self._act(obs, self.offset)
-
