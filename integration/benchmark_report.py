@@ -163,6 +163,27 @@ def evaluate_ceiling(policies: dict[str, str], suites: tuple[str, ...] = SUITES,
     return {"runs": runs}
 
 
+def collect_recipes(runs: list[Path], root: Path = ROOT, command: str = "flipper bench recipes") -> dict:
+    """Finished recipe runs (the OUT folders of `flipper train --recipe`) into ROOT/recipes.json,
+    and their learning curves into one figure, ROOT/recipe_curves.png."""
+    from ..policies.learning.recipe import plot_recipe_curve
+
+    records = []
+    for run in runs:
+        path = Path(run) / "recipe.json"
+        if not path.exists():
+            raise MissingResult(f"{path} is missing: {run} is no recipe run (flipper train --recipe NAME --out {run})")
+        rec = json.loads(path.read_text())
+        if "policy" not in rec:
+            raise ValueError(f"{run}: the recipe run has not finished (its recipe.json names no policy)")
+        records.append({k: rec[k] for k in ("recipe", "seed", "command", "references", "curve", "chosen_checkpoint", "imitation_minutes", "wall_minutes")}
+                       | {"run": str(run)})
+    root.mkdir(parents=True, exist_ok=True)
+    plot = plot_recipe_curve(records, root / "recipe_curves.png")
+    write(root / "recipes.json", envelope("recipes", command, {"runs": records, "plot": f"{root.name}/{plot.name}"}, load_average(), 0.0))
+    return {"runs": records}
+
+
 # --- rendering -------------------------------------------------------------------------------
 
 def _machine_line(rec: dict) -> str:
@@ -244,6 +265,25 @@ def render_train_curves(rec: dict) -> list[str]:
         pts = c["points"]
         curve = ", ".join(f"{p['mean_progress']:.2f} at {p['learning_seconds'] / 60:.0f}" for p in pts)
         lines.append(f"| {label} | {c['n_envs']} | {'x'.join(map(str, c['net_arch'] or []))} | {c['seed']} | {pts[-1]['timesteps']} | {curve} |")
+    return lines + [""]
+
+
+def render_recipes(rec: dict) -> list[str]:
+    runs = rec["results"]["runs"]
+    lines = _head("A policy from nothing: recipes", rec,
+                  "Each run of `flipper train --recipe NAME --seed S` (policies/learning/recipe.py): the expert's demonstrations, the "
+                  "student (behaviour cloning, DAgger), TD3 fine-tuning of its last stage, the checkpoint with the best held-out success. "
+                  "Held-out success (the training config's held-out courses) against wall-clock minutes from the run's start; the rules "
+                  "the expert plans around and the expert on the same courses as lines.")
+    lines += [f"![recipe learning curves]({rec['results']['plot']})", "",
+              "| recipe | seed | wall time | imitation | students (held-out) | fine-tuning (held-out, by 1000 steps) | chosen | rules / expert |",
+              "|---|---|---|---|---|---|---|---|"]
+    for r in runs:
+        students = ", ".join(f"{100 * p['success_rate']:.0f}%" for p in r["curve"] if p["phase"] == "imitation")
+        tuned = ", ".join(f"{100 * p['success_rate']:.0f}% at {p['timesteps'] // 1000}" for p in r["curve"] if p["phase"] == "fine-tuning")
+        refs = " / ".join(f"{100 * r['references'][k]['success_rate']:.0f}%" for k in ("baseline-belly-push", "expert"))
+        lines.append(f"| {r['recipe']} | {r['seed']} | {r['wall_minutes']:.0f} min | {r['imitation_minutes']:.0f} min | {students} | {tuned} | "
+                     f"{r['chosen_checkpoint']} | {refs} |")
     return lines + [""]
 
 
@@ -550,11 +590,11 @@ COMMANDS = {
     "agreement": "flipper bench agreement", "identification": "flipper bench identify", "hal_timing": "flipper bench hardware", "fault_matrix": "flipper bench faults",
     "gc_pause": "flipper bench gc", "fuzz": "flipper bench fuzz",
     "train": "flipper bench train", "train_curves": "flipper bench curves", "reset_memory": "flipper bench resets",
-    "ray": "flipper bench ray", "ceiling": "flipper bench ceiling",
+    "ray": "flipper bench ray", "ceiling": "flipper bench ceiling", "recipes": "flipper bench recipes RUN...",
     "split": "flipper bench split",
     "soak": "flipper bench soak --minutes 60",
 }
-OPTIONAL = ("ray", "fuzz", "train", "train_curves", "reset_memory", "split", "soak")  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray), `flipper bench fuzz` the dev extra (hypothesis)
+OPTIONAL = ("ray", "fuzz", "train", "train_curves", "reset_memory", "split", "soak", "recipes")  # rendered where the result file is there: `flipper bench ray` needs the [scale] extra (Ray), `flipper bench fuzz` the dev extra (hypothesis)
 AREAS = tuple(COMMANDS)  # the result files the report reads, in the order it shows them
 
 
@@ -571,7 +611,7 @@ def render(root: Path = ROOT, shipped_dir: Path | None = None) -> str:
              "experiment of their own: docs/ablations/ablations.md.", ""]
     sections = [("sim_throughput", render_sim), ("learner", lambda r: render_training(shipped, r)), ("reset_memory", render_reset_memory),
                 ("train", render_train), ("train_curves", render_train_curves), ("policies", lambda r: render_policies(r, shipped, root)),
-                ("ceiling", lambda r: render_ceiling(r, root)),
+                ("ceiling", lambda r: render_ceiling(r, root)), ("recipes", render_recipes),
                 ("agreement", render_agreement), ("identification", render_identification), ("hal_timing", render_hal), ("fault_matrix", render_faults), ("fuzz", render_fuzz),
                 ("gc_pause", render_gc), ("ray", render_ray), ("split", render_split), ("soak", render_soak)]
     for area, render_area in sections:

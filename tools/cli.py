@@ -283,6 +283,12 @@ def _add_bench(sub) -> None:
     ce.add_argument("--force", action="store_true", help="evaluate again even where a result file is there")
     ce.add_argument("--results", default=None, metavar="DIR", help="the results folder (default: benchmarks/ of the checkout)")
     ce.set_defaults(func=_bench_ceiling)
+    rc = bsub.add_parser("recipes", help="finished `flipper train --recipe` runs: their learning curves and held-out figures",
+                         description="Collects the recipe.json of each run folder into benchmarks/recipes.json and draws their learning "
+                                     "curves into benchmarks/recipe_curves.png (no training here: the runs are the measurement).")
+    rc.add_argument("runs", nargs="+", metavar="RUN", help="the --out folder of a finished recipe run")
+    rc.add_argument("--results", default=None, metavar="DIR", help="the results folder (default: benchmarks/ of the checkout)")
+    rc.set_defaults(func=_bench_recipes)
     for name, module, text in (("agreement", agreement, "simulator-only against over-CAN success on the same seeds"),
                                ("faults", fault_matrix, "the fault-injection matrix over virtual CAN, in real time"),
                                ("gc", gc_benchmark, "a full garbage collection in the drive loop, with and without timing.freeze_gc"),
@@ -368,6 +374,13 @@ def _bench_policies(args) -> int:
 
     evaluate_baselines(tuple(args.suites or SUITES), args.workers, root=Path(args.results) if args.results else ROOT,
                        force=args.force, command=args.command_line)
+    return 0
+
+
+def _bench_recipes(args) -> int:
+    from ..integration.benchmark_report import ROOT, collect_recipes
+
+    collect_recipes([Path(r) for r in args.runs], root=Path(args.results) if args.results else ROOT, command=args.command_line)
     return 0
 
 

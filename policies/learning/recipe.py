@@ -152,32 +152,35 @@ def run_recipe(name: str, out_dir: str | Path, seed: int = 0, log: Callable[[str
     export_model(model, out / "policy", vecnorm if vecnorm and vecnorm.exists() else None, out / "finetune" / "run.json")
     record.update(chosen_checkpoint=step, policy=str(out / "policy"), wall_minutes=round((time.time() - t0) / 60.0, 1))
     save()
-    plot_recipe_curve(record, out / "learning_curve.png")
+    plot_recipe_curve([record], out / "learning_curve.png")
     log(f"policy: {out / 'policy'} (checkpoint {step}); {record['wall_minutes']:.0f} min in all")
     return record
 
 
-def plot_recipe_curve(record: dict, out: Path) -> Path:
-    """Held-out success against wall-clock minutes from the recipe's start, the references as lines."""
+def plot_recipe_curve(records: list[dict], out: Path) -> Path:
+    """Held-out success against wall-clock minutes from each recipe run's start (one colour per
+    seed: circles for the students, a line for the fine-tuning), the first run's references as lines."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 3.8))
-    for i, phase in enumerate(("imitation", "fine-tuning")):
-        pts = [p for p in record["curve"] if p["phase"] == phase]
-        if pts:
-            ax.plot([p["minutes"] for p in pts], [100 * p["success_rate"] for p in pts], "o-", color=f"C{i}", ms=4, label=phase)
+    for i, record in enumerate(records):
+        for phase, style in (("imitation", "o--"), ("fine-tuning", "o-")):
+            pts = [p for p in record["curve"] if p["phase"] == phase]
+            if pts:
+                ax.plot([p["minutes"] for p in pts], [100 * p["success_rate"] for p in pts], style, color=f"C{i}", ms=4,
+                        label=f"seed {record['seed']}: {phase}")
     for ref, style in zip(REFERENCES, ("--", ":")):
-        r = record.get("references", {}).get(ref)
+        r = records[0].get("references", {}).get(ref) if records else None
         if r:
             ax.axhline(100 * r["success_rate"], color="0.35", ls=style, label=f"{ref} ({100 * r['success_rate']:.0f}%)")
-    n = record["curve"][0]["episodes"] if record["curve"] else 0
+    n = records[0]["curve"][0]["episodes"] if records and records[0]["curve"] else 0
     ax.set_xlabel("wall-clock minutes from the recipe's start")
     ax.set_ylabel(f"held-out success, % ({n} courses)")
-    ax.set_title(f"recipe {record['recipe']}, seed {record['seed']}")
-    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(f"recipe {records[0]['recipe']}" if records else "recipe")
+    ax.legend(loc="lower right", fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(out, dpi=110)

@@ -209,7 +209,7 @@ def test_anchor_pulls_the_actor_back_to_the_student(student_dir):
     venv.close()
 
 
-def test_recipe_makes_a_policy_from_nothing_with_its_learning_curve(tmp_path):
+def test_recipe_makes_a_policy_from_nothing_with_its_learning_curve(tmp_path, capsys):
     """Imitation, fine-tuning, the held-out choice, the curve: a tiny recipe on flat ground."""
     from flipperctl.tools.cli import main
 
@@ -233,4 +233,15 @@ def test_recipe_makes_a_policy_from_nothing_with_its_learning_curve(tmp_path):
     assert student["settings"]["first_seed"] == 201000 and student["settings"]["cloning"]["seed"] == 1
     with pytest.raises(SystemExit, match="--recipe states the training itself; drop --algo"):
         main(["train", "--recipe", str(recipe), "--algo", "td3", "--out", str(out)])
+    # The run is the measurement: `flipper bench recipes` collects it for BENCHMARKS.md.
+    from flipperctl.integration.benchmark_report import render_recipes
+
+    bench = tmp_path / "bench"
+    assert main(["bench", "recipes", str(out), "--results", str(bench)]) == 0
+    collected = json.loads((bench / "recipes.json").read_text())
+    assert collected["results"]["runs"][0]["curve"] == record["curve"] and (bench / "recipe_curves.png").exists()
+    row = [ln for ln in render_recipes(collected) if ln.startswith(f"| {recipe} | 1 |")]
+    assert len(row) == 1 and f"| {record['chosen_checkpoint']} |" in row[0]
+    assert main(["bench", "recipes", str(tmp_path), "--results", str(bench)]) == 2
+    assert f"{tmp_path} is no recipe run" in capsys.readouterr().err
 
