@@ -23,6 +23,7 @@ of a recipe are independent runs.
 from __future__ import annotations
 
 import json
+import shlex
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -31,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ...onboard.schema import Checked, extends_finder, load, named_file, setting
+from ...onboard.schema import Checked, ConfigError, extends_finder, load, named_file, setting
 from .imitation import DAGGER_SEED_STRIDE, DEMO_SEED, ImitationSettings
 
 RECIPE_DIR = Path(__file__).resolve().parent.parent / "recipes"
@@ -49,7 +50,6 @@ class Recipe(Checked):
     workers: int = setting(2, low=1)  # processes for the expert's episodes and the held-out measurements
 
     def relations(self) -> None:
-        from ...onboard.schema import ConfigError
         from .training import TrainConfig
 
         if self.imitation.episodes > SEED_STRIDE or self.imitation.dagger_episodes > SEED_STRIDE:
@@ -143,7 +143,7 @@ def run_recipe(name: str, out_dir: str | Path, seed: int = 0, log: Callable[[str
 
     log(f"fine-tuning from {student.name}: {recipe.timesteps} steps of {recipe.config}")
     config.init_policy = str(student)
-    train(config, out / "finetune", seed=seed, timesteps=recipe.timesteps, progress_bar=progress_bar, command=command.split() if command else None)
+    train(config, out / "finetune", seed=seed, timesteps=recipe.timesteps, progress_bar=progress_bar, command=shlex.split(command) if command else None)
     for e in json.loads((out / "finetune" / "evaluations.json").read_text()):
         minutes = (e["wall_time"] - t0) / 60.0  # wall-clock, the evaluations' own time included
         record["curve"].append({"phase": "fine-tuning", "label": f"TD3 {e['timesteps']} steps", "minutes": round(minutes, 2), "episodes": config.eval_episodes,
