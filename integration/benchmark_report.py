@@ -269,6 +269,8 @@ def render_train_curves(rec: dict) -> list[str]:
 
 
 def render_recipes(rec: dict) -> list[str]:
+    from ..policies.learning.recipe import REFERENCES
+
     runs = rec["results"]["runs"]
     lines = _head("A policy from nothing: recipes", rec,
                   "Each run of `flipper train --recipe NAME --seed S` (policies/learning/recipe.py): the expert's demonstrations, the "
@@ -281,7 +283,7 @@ def render_recipes(rec: dict) -> list[str]:
     for r in runs:
         students = ", ".join(f"{100 * p['success_rate']:.0f}%" for p in r["curve"] if p["phase"] == "imitation")
         tuned = ", ".join(f"{100 * p['success_rate']:.0f}% at {p['timesteps'] // 1000}" for p in r["curve"] if p["phase"] == "fine-tuning")
-        refs = " / ".join(f"{100 * r['references'][k]['success_rate']:.0f}%" for k in ("baseline-belly-push", "expert"))
+        refs = " / ".join(f"{100 * r['references'][k]['success_rate']:.0f}%" for k in REFERENCES)
         lines.append(f"| {r['recipe']} | {r['seed']} | {r['wall_minutes']:.0f} min | {r['imitation_minutes']:.0f} min | {students} | {tuned} | "
                      f"{r['chosen_checkpoint']} | {refs} |")
     return lines + [""]

@@ -288,11 +288,7 @@ class FlipperEnv(gym.Env):
         """Go back to a :meth:`save_state` of this episode: the steps that follow are, bit for
         bit, those that followed every other restore of it."""
         self.world.restore_state(state.world)
-        self.trajectory.restore(state.trajectory)
-        self.estimator = copy.deepcopy(state.estimator, {id(self.robot): self.robot})
-        self.np_random.bit_generator.state = copy.deepcopy(state.rng)
-        for name, value in state.fields.items():
-            setattr(self, name, copy.copy(value))
+        self._take_step_state(state.trajectory, state.estimator, state.rng, state.fields, self.robot)
 
     def discard_state(self, state: EnvState) -> None:
         """Free the engine's copy of a :meth:`save_state` (the state cannot be restored after)."""
@@ -301,8 +297,8 @@ class FlipperEnv(gym.Env):
     def continue_from(self, other: "FlipperEnv") -> None:
         """Make this env's episode ``other``'s, as it stands now: its course, dynamics,
         sensor noise and operator, its world (TrackedRobotSim.copy_state_from), the profile,
-        the filters, the random stream and the counters.  ``other`` is only read, so a planner can try actions here while ``other`` drives on
-        untouched.  Both envs must share a robot and a config."""
+        the filters, the random stream and the counters.  ``other`` is only read, so a planner
+        can try actions here while ``other`` drives on untouched.  Both envs must share a config."""
         if other.config != self.config:
             raise ValueError("continue_from needs an env of the same config")
         self.world.copy_state_from(other.world)
@@ -310,13 +306,19 @@ class FlipperEnv(gym.Env):
         self.sensors.noise = other.sensors.noise
         self.operator = copy.copy(other.operator)
         self._latency_steps = other._latency_steps
-        self.trajectory.restore(other.trajectory.state())
-        self.estimator = copy.deepcopy(other.estimator, {id(other.robot): self.robot})
-        self.np_random.bit_generator.state = copy.deepcopy(other.np_random.bit_generator.state)
-        for name in _STEP_FIELDS:
-            setattr(self, name, copy.copy(getattr(other, name)))
+        self._take_step_state(other.trajectory.state(), other.estimator, other.np_random.bit_generator.state,
+                              {name: getattr(other, name) for name in _STEP_FIELDS}, other.robot)
 
     # -- internals ------------------------------------------------------------
+    def _take_step_state(self, trajectory: tuple, estimator: StateEstimator, rng: dict, fields: dict[str, Any], robot) -> None:
+        # Copies, so that the source (a saved state, another env) stays as it was; ``robot`` is
+        # the estimator's, which this env's own replaces in the copy.
+        self.trajectory.restore(trajectory)
+        self.estimator = copy.deepcopy(estimator, {id(robot): self.robot})
+        self.np_random.bit_generator.state = copy.deepcopy(rng)
+        for name, value in fields.items():
+            setattr(self, name, copy.copy(value))
+
     def _apply_due_commands(self) -> None:
         # Each queued command carries the physics step at which its latency has passed.
         q = self._pending
