@@ -105,8 +105,10 @@ def export_model(
             continue
     if model is None:
         raise ValueError(f"could not load {model_path} as a TD3 or A2C model")
+    from .asymmetric import onboard_size
+
     layers, tensors = actor_network(model)
-    obs_size = model.observation_space.shape[0]
+    obs_size = onboard_size(model) or model.observation_space.shape[0]  # the actor's part of a privileged critic's observation
     blind = obs_size < 100
     from ...sim.config import EnvConfig
 
@@ -124,8 +126,8 @@ def export_model(
         with open(vecnormalize_path, "rb") as f:
             vn = pickle.load(f)
         meta["observation_normalization"] = {
-            "mean": vn.obs_rms.mean.astype(float).tolist(),
-            "var": vn.obs_rms.var.astype(float).tolist(),
+            "mean": vn.obs_rms.mean[:obs_size].astype(float).tolist(),
+            "var": vn.obs_rms.var[:obs_size].astype(float).tolist(),
             "epsilon": float(vn.epsilon),
             "clip": float(vn.clip_obs),
         }

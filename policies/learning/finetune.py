@@ -63,8 +63,13 @@ def initialise_from_policy(model, vec_normalize, policy_dir: str | Path) -> dict
             m.bias.copy_(torch.as_tensor(weights[layer["bias"]]))
     model.actor_target.load_state_dict(model.actor.state_dict())
     rms = vec_normalize.obs_rms
-    rms.mean = np.asarray(norm["mean"], dtype=np.float64)
-    rms.var = np.asarray(norm["var"], dtype=np.float64)
+    # A privileged critic's observation goes on past the student's: those values come scaled
+    # to order one (sim.privileged) and pass through as they are.
+    extra = int(np.size(rms.mean)) - len(norm["mean"])
+    if extra < 0:
+        raise ValueError(f"{folder}: the policy's normalisation has {len(norm['mean'])} values, the training observation {np.size(rms.mean)}")
+    rms.mean = np.concatenate([np.asarray(norm["mean"], dtype=np.float64), np.zeros(extra)])
+    rms.var = np.concatenate([np.asarray(norm["var"], dtype=np.float64), np.ones(extra)])
     vec_normalize.epsilon = float(norm["epsilon"])
     vec_normalize.clip_obs = float(norm["clip"])
     vec_normalize.training = False  # the statistics stay the student's
@@ -101,6 +106,7 @@ def add_policy_anchor(model, policy_dir: str | Path, alpha: float):
     import torch
 
     anchor = policy_network(policy_dir)
+    onboard = anchor[0].in_features  # the student sees the onboard part of a privileged critic's observation
     critic = model.critic
 
     def on_forward(module, inputs, output) -> None:
@@ -108,7 +114,7 @@ def add_policy_anchor(model, policy_dir: str | Path, alpha: float):
             return
         obs = inputs[0]
         with torch.no_grad():
-            gap = output.detach() - anchor(obs)
+            gap = output.detach() - anchor(obs[..., :onboard])
             q_scale = critic.q1_forward(obs, output.detach()).abs().mean()
         pull = (2.0 * float(q_scale) / alpha / output.numel()) * gap
         output.register_hook(lambda grad: grad + pull)

@@ -26,7 +26,12 @@ def held_out_policy(predictor: Any, vec_normalize: Any, env: gym.Env, residual_s
     """obs -> deterministic action of a training run's policy (an sb3 model or its ``policy``), with the
     run's observation normaliser and, for a residual policy, the baseline it corrects."""
 
+    from .asymmetric import full_observation
+
+    size = int(predictor.observation_space.shape[0])  # more than the onboard observation's with a privileged critic
+
     def act(obs: np.ndarray) -> np.ndarray:
+        obs = full_observation(obs, size)
         o = vec_normalize.normalize_obs(obs) if vec_normalize is not None else obs
         action, _ = predictor.predict(o, deterministic=True)
         return action

@@ -88,6 +88,9 @@ class TrainConfig(Checked):
     # TD3 with init_policy: keep the actor near the student's actions, TD3+BC's loss with this
     # alpha (finetune.add_policy_anchor; smaller holds it closer); None: no anchor.
     anchor_alpha: float | None = setting(None, above=0.0)
+    # TD3: critics that also see the simulator's true state (policies.learning.asymmetric), the
+    # actor the onboard observation alone.
+    privileged_critic: bool = False
     # A terrain curriculum for the training envs (policies.learning.curriculum); no terrains: none.
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     # A tip-over rate per training episode to keep to, by a Lagrange multiplier on the reward's
@@ -124,7 +127,8 @@ class TrainConfig(Checked):
         if self.env not in all_ids():
             raise ConfigError("env", f"must be one of {', '.join(all_ids())}; got {self.env!r}")
         for name, algo, why in (("pre_tanh_penalty", "td3", "its actor ends in a tanh"), ("mirror_augment", "td3", "it fills a replay buffer"),
-                                ("init_policy", "td3", "a student's network is a TD3 actor's shape")):
+                                ("init_policy", "td3", "a student's network is a TD3 actor's shape"),
+                                ("privileged_critic", "td3", "its critics are networks of their own")):
             if getattr(self, name) and self.algo != algo:
                 raise ConfigError(name, f"is for algo {algo!r} ({why}); got algo {self.algo!r}")
         if self.init_policy:
@@ -220,7 +224,7 @@ def _schedule(value: Any) -> Any:
 
 
 def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwargs: dict, monitor_dir: str | None = None, residual_scale: float = 0.0, residual_gate: str | None = None,
-                belly_push: bool = False, curriculum: CurriculumConfig | None = None):
+                belly_push: bool = False, curriculum: CurriculumConfig | None = None, privileged_critic: bool = False):
     """A picklable factory for one training environment."""
 
     def _init() -> gym.Env:
@@ -237,6 +241,10 @@ def make_env_fn(env_id: str, seed: int, rank: int, reward: RewardConfig, env_kwa
 
             env = ResidualActionWrapper(env, residual_scale, residual_gate, belly_push)
         env = RewardWrapper(env, reward)
+        if privileged_critic:
+            from .asymmetric import PrivilegedObservation
+
+            env = PrivilegedObservation(env)
         env = Monitor(env, filename=None if monitor_dir is None else os.path.join(monitor_dir, str(rank)), info_keywords=("is_success",))
         env.reset(seed=seed + rank)
         env.action_space.seed(seed + rank)
@@ -269,7 +277,8 @@ def training_envs(config: TrainConfig, env_id: str, seed: int, reward_cfg: Rewar
 
     train_kwargs = {**config.env_kwargs, **config.train_env_kwargs}
     fns = [make_env_fn(env_id, seed * 1000, i, reward_cfg, train_kwargs, residual_scale=config.residual_scale, residual_gate=config.residual_gate,
-                       belly_push=config.baseline_belly_push, curriculum=config.curriculum) for i in range(config.n_envs)]
+                       belly_push=config.baseline_belly_push, curriculum=config.curriculum, privileged_critic=config.privileged_critic)
+           for i in range(config.n_envs)]
     return SubprocVecEnv(fns, start_method="spawn") if config.vec_env == "subproc" and config.n_envs > 1 else DummyVecEnv(fns)
 
 
@@ -338,17 +347,23 @@ def train(
         hidden = student_hidden(config.init_policy)
         if policy_kwargs.setdefault("net_arch", hidden) != hidden:
             raise ConfigError("hyperparams.policy_kwargs.net_arch", f"must be the init_policy's hidden layers {hidden}; got {policy_kwargs['net_arch']}")
+    builder = venv.get_attr("builder", indices=[0])[0]
+    policy_class = "MlpPolicy"
+    if config.privileged_critic:
+        from .asymmetric import AsymmetricTD3Policy
+
+        policy_class = AsymmetricTD3Policy
+        policy_kwargs["onboard_size"] = builder.size
     if config.mirror_augment:
         from .mirror import MirroredNStepReplayBuffer, MirroredReplayBuffer
 
-        builder = venv.get_attr("builder", indices=[0])[0]
         n_steps = int(hp.pop("n_steps", 1))  # SB3 ignores its own n_steps beside a custom buffer class
         if n_steps > 1:
             hp["replay_buffer_class"] = MirroredNStepReplayBuffer
-            hp["replay_buffer_kwargs"] = {"builder": builder, "n_steps": n_steps, "gamma": gamma}
+            hp["replay_buffer_kwargs"] = {"builder": builder, "n_steps": n_steps, "gamma": gamma, "privileged": config.privileged_critic}
         else:
             hp["replay_buffer_class"] = MirroredReplayBuffer
-            hp["replay_buffer_kwargs"] = {"builder": builder}
+            hp["replay_buffer_kwargs"] = {"builder": builder, "privileged": config.privileged_critic}
     if latest is not None:
         model = algo_cls.load(str(latest[0]), env=venv, device="cpu", tensorboard_log=str(out / "tb"))
         rb = out / "checkpoints" / f"replay_buffer_{latest[1]}_steps.pkl"
@@ -358,7 +373,7 @@ def train(
         print(f"resuming from {latest[0].name} at {done} steps")
     else:
         model = algo_cls(
-            "MlpPolicy", venv, seed=seed, device="cpu", verbose=0, tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **hp
+            policy_class, venv, seed=seed, device="cpu", verbose=0, tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **hp
         )
         done = 0
         if config.zero_init_output:
