@@ -12,9 +12,12 @@ for ``horizon`` steps from that save, each the hand-made rules (baseline with be
 plus a constant offset on the flipper targets and the compliance, a lattice of motion
 primitives.  It first rolls out the rules alone; when they make good progress without
 nearing a tip-over, it keeps them (most of a course needs no search).  Otherwise it rolls
-out every primitive and the last choice, and drives with the best until the next plan.
-Rollouts see the true state: progress along the course, the goal, a tip-over, the peak
-pitch and roll.
+out every primitive and the last choice.  The best replaces the rules only if it also
+beats them over a longer look (``lookahead``), held or handed back to the rules after the
+horizon: the rules that slow at a trench's edge and then cross are not traded for a
+primitive that gets on faster for 1.5 s and ends in the trench.  It drives with the
+choice until the next plan.  Rollouts see the true state: progress along the course, the
+goal, a tip-over, the peak pitch and roll.
 
 The episode it drives is only read, never restored, so it runs on the same physics as
 every other policy's: a restore starts the contact solver cold, which changes the outcome
@@ -51,6 +54,11 @@ PRIMITIVES: tuple[tuple[float, float, float], ...] = (
 class PlannerSettings:
     horizon: int = 30  # control steps a candidate is rolled out for (1.5 s at 20 Hz)
     replan_every: int = 10  # control steps between plans
+    # A primitive that beats the rules over the horizon replaces them only if it also beats
+    # them over this longer look (held, or handed back to the rules after the horizon): at
+    # a trench edge the rules slow down and then cross, where a primitive that lurches on
+    # for 1.5 s ends in the trench.  0 or <= horizon: no check.
+    lookahead: int = 60
     # The rules alone are kept when a rollout advances at least this share of the commanded
     # speed and stays below these angles (tip-over ends an episode at 65 deg pitch, 60 deg roll).
     keep_progress: float = 0.5
@@ -90,6 +98,7 @@ class SamplingExpert:
         self.offset = np.zeros(env.mapping.size)
         self.plans = 0
         self.searches = 0  # plans where the rules alone were not kept
+        self.overrides = 0  # searches that chose a primitive over the rules
         self.rollout_steps = 0
         self._twin = None  # the env rollouts run in, built at the first plan
 
@@ -109,15 +118,16 @@ class SamplingExpert:
         a[4] += off[2]
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
-    def _rollout(self, env, root, obs: np.ndarray, offset) -> Rollout:
-        s = self.settings
+    def _rollout(self, env, root, obs: np.ndarray, offset, steps: int | None = None, then: int = 0) -> Rollout:
+        """``offset`` for ``steps`` control steps (default: the horizon), then the rules alone for ``then`` more."""
         env.restore_state(root)
         x0 = env.robot_x
         o = obs.copy()
         tipped = goal = False
         max_pitch = max_roll = 0.0
-        for _ in range(s.horizon):
-            o, _, terminated, _, info = env.step(self._act(o, offset))
+        held = self.settings.horizon if steps is None else steps
+        for i in range(held + then):
+            o, _, terminated, _, info = env.step(self._act(o, offset if i < held else (0.0, 0.0, 0.0)))
             self.rollout_steps += 1
             max_pitch = max(max_pitch, abs(info["pitch"]))
             max_roll = max(max_roll, abs(info["roll"]))
@@ -125,6 +135,16 @@ class SamplingExpert:
             if terminated:
                 break
         return Rollout(tuple(offset), float(env.robot_x - x0), bool(tipped), bool(goal), max_pitch, max_roll)
+
+    def _beats_rules_further(self, env, root, obs: np.ndarray, offset) -> bool:
+        """Whether ``offset`` still beats the rules over the longer look (held, or handed back to them)."""
+        s = self.settings
+        if s.lookahead <= s.horizon:
+            return True
+        rules = self._rollout(env, root, obs, (0.0, 0.0, 0.0), s.lookahead)
+        held = self._rollout(env, root, obs, offset, s.lookahead)
+        handed = self._rollout(env, root, obs, offset, s.horizon, s.lookahead - s.horizon)
+        return max(held.score(s), handed.score(s)) > rules.score(s)
 
     def plan(self, obs: np.ndarray) -> np.ndarray:
         """Choose the offset to drive with until the next plan (the driven episode is not touched)."""
@@ -146,6 +166,9 @@ class SamplingExpert:
                 candidates.append(last)
             tried += [self._rollout(env, root, obs, c) for c in candidates]
             best = max(tried, key=lambda r: r.score(s))  # (the first of equals: the rules)
+            if best is rules or not self._beats_rules_further(env, root, obs, best.offset):
+                return np.zeros(3)
+            self.overrides += 1
             return np.asarray(best.offset, dtype=float)
         finally:
             env.discard_state(root)

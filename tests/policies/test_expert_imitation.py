@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flipperctl.policies.learning.evaluation import make_eval_env, resolve_policy, run_episode
-from flipperctl.policies.learning.expert import PRIMITIVES, PlannerSettings, SamplingExpert
+from flipperctl.policies.learning.expert import PRIMITIVES, PlannerSettings, Rollout, SamplingExpert
 from flipperctl.policies.learning.imitation import (
     CloningSettings,
     Demonstrations,
@@ -114,6 +114,47 @@ def test_expert_keeps_the_rules_where_they_progress_and_searches_where_they_stal
     offset = slow.plan(obs.copy())
     assert slow.searches == 1 and slow.rollout_steps >= 10 * 10
     assert tuple(offset) in {(0.0, 0.0, 0.0), *PRIMITIVES}
+
+
+class _Scripted(SamplingExpert):
+    """Rollout outcomes by (offset, held steps, steps handed back to the rules), no physics."""
+
+    def __init__(self, env, outcomes, settings):
+        super().__init__(env, settings)
+        self.outcomes, self.asked = outcomes, []
+
+    def _rollout(self, env, root, obs, offset, steps=None, then=0):
+        key = (tuple(float(v) for v in offset), self.settings.horizon if steps is None else steps, then)
+        self.asked.append(key)
+        progress, tipped = self.outcomes.get(key, (0.0, False))
+        return Rollout(key[0], progress, tipped, False, 0.1, 0.1)
+
+
+@pytest.mark.parametrize(
+    "longer, chosen",
+    [
+        ({}, (0.0, 0.0, 0.0)),  # lurches on for the horizon, then less far than the rules: the rules
+        ({((0.5, 0.0, 0.0), 12, 0): (0.9, False)}, (0.5, 0.0, 0.0)),  # held, it still beats them
+        ({((0.5, 0.0, 0.0), 6, 6): (0.9, False)}, (0.5, 0.0, 0.0)),  # handed back to the rules, too
+        ({((0.5, 0.0, 0.0), 12, 0): (0.9, True)}, (0.0, 0.0, 0.0)),  # further on it tips over
+    ],
+)
+def test_a_primitive_replaces_the_rules_only_if_it_beats_them_over_the_longer_look(env, longer, chosen):
+    u = env.unwrapped
+    u.reset(seed=5)
+    settings = PlannerSettings(horizon=6, lookahead=12)
+    # Over the horizon the rules stall (0 m) and front-up gets on (0.3 m); over the
+    # longer look the rules cross (0.6 m) and front-up, held or not, reaches 0.4 m unless told.
+    outcomes = {((0.0, 0.0, 0.0), 6, 0): (0.0, False), ((0.5, 0.0, 0.0), 6, 0): (0.3, False),
+                ((0.0, 0.0, 0.0), 12, 0): (0.6, False), ((0.5, 0.0, 0.0), 12, 0): (0.4, False), ((0.5, 0.0, 0.0), 6, 6): (0.4, False)}
+    expert = _Scripted(u, {**outcomes, **longer}, settings)
+    offset = expert.plan(np.zeros(u.observation_space.shape, dtype=np.float32))
+    assert tuple(offset) == chosen and expert.searches == 1
+    assert expert.overrides == (chosen != (0.0, 0.0, 0.0))
+    assert {((0.0, 0.0, 0.0), 12, 0), ((0.5, 0.0, 0.0), 12, 0), ((0.5, 0.0, 0.0), 6, 6)} <= set(expert.asked)
+    # Without the longer look, the horizon's winner is taken as it is.
+    short = _Scripted(u, outcomes, PlannerSettings(horizon=6, lookahead=0))
+    assert tuple(short.plan(np.zeros(u.observation_space.shape, dtype=np.float32))) == (0.5, 0.0, 0.0)
 
 
 def test_expert_is_an_eval_policy(env):
