@@ -12,7 +12,7 @@ Difficulty maps to the main dimension of each obstacle:
 ========== ================================================ =========
 family     main dimension at difficulty 0 -> 1              extra
 ========== ================================================ =========
-step_up    step height 0.05 -> 0.50 m
+step_up    step height 0.05 -> 0.40 m                       (STEP_UP_MAX)
 step_down  drop height 0.05 -> 0.50 m
 stairs_up  slope 20 -> 40 deg, rise 0.10 -> 0.18 m           6 steps
 stairs_down slope 20 -> 40 deg, rise 0.10 -> 0.18 m          6 steps
@@ -24,6 +24,11 @@ flat       (difficulty ignored)
 ========== ================================================ =========
 
 ``scale`` (the "terrain" randomisation term) multiplies the main dimension.
+
+The highest step up times the largest terrain scale (0.40 m x 1.1 = 0.44 m) stays
+below the highest step edge the raised front flippers can put a lifting contact on
+(0.45 m at 75 deg, level base: sim/validation.step_reach_bound): above it, no flipper
+controller crosses a step but by luck.  A drop has no such bound.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from .config import TERRAIN_FAMILIES, ConfigError, TerrainConfig
 
 FLOOR_BOTTOM = -3.0  # every floor box reaches down to here, so the ground is solid
 APPROACH = 0.8  # m of flat ground before each obstacle
+STEP_UP_MAX = 0.40  # m, step up at difficulty 1 (the module docstring says why not higher)
 START_PAD = 1.0  # m of flat ground ahead of the robot's start position (x = 0)
 EXIT = 1.2  # m of flat ground after each obstacle
 END_PAD = 2.0  # m of flat ground after the last segment's exit
@@ -126,7 +132,7 @@ def flat(b: CourseBuilder, d: float, rng: np.random.Generator, scale: float) -> 
 
 
 def step_up(b: CourseBuilder, d: float, rng: np.random.Generator, scale: float) -> dict:
-    h = _lerp(0.05, 0.50, d) * scale
+    h = _lerp(0.05, STEP_UP_MAX, d) * scale
     b.floor(APPROACH)
     b.z += h
     return {"height": h}

@@ -3,9 +3,11 @@
 import numpy as np
 import pytest
 
-from flipperctl.sim.config import TERRAIN_FAMILIES, ConfigError, EnvConfig
+from flipperctl.robot.description import DEFAULT_ROBOT
+from flipperctl.sim.config import DEFAULT_RANDOMIZATION, TERRAIN_FAMILIES, ConfigError, EnvConfig
 from flipperctl.sim.env import FlipperEnv
-from flipperctl.sim.terrain import GENERATORS, build_course
+from flipperctl.sim.terrain import GENERATORS, STEP_UP_MAX, build_course
+from flipperctl.sim.validation import step_reach_bound
 
 
 @pytest.mark.parametrize("family", TERRAIN_FAMILIES)
@@ -21,10 +23,19 @@ def test_difficulty_scales_obstacles_to_the_required_maxima():
     rng = np.random.default_rng(0)
     hard_step = build_course("step_up", 1.0, rng).segments[0].params["height"]
     easy_step = build_course("step_up", 0.0, rng).segments[0].params["height"]
-    assert hard_step >= 0.45 and easy_step < 0.1
+    assert hard_step == pytest.approx(STEP_UP_MAX) and STEP_UP_MAX >= 0.4 and easy_step < 0.1
     assert build_course("step_down", 1.0, rng).segments[0].params["height"] >= 0.45
     assert build_course("stairs_up", 1.0, rng).segments[0].params["angle_deg"] >= 40.0 - 1e-9
     assert build_course("stairs_down", 1.0, rng).segments[0].params["angle_deg"] >= 40.0 - 1e-9
+
+
+def test_the_highest_step_up_stays_within_the_flippers_reach():
+    # The highest step any course holds (difficulty 1, the largest terrain scale) against the
+    # highest edge a raised front flipper can put a lifting contact on, at its best angle.
+    reach = max(step_reach_bound(DEFAULT_ROBOT, [a, a, 0.0, 0.0]) for a in range(0, 90))
+    highest = build_course("step_up", 1.0, np.random.default_rng(0), scale=DEFAULT_RANDOMIZATION["terrain"][1]).segments[0].params["height"]
+    assert highest == pytest.approx(STEP_UP_MAX * DEFAULT_RANDOMIZATION["terrain"][1])
+    assert 0.4 < highest < reach < 0.5
 
 
 def test_mixed_course_chains_several_families():
