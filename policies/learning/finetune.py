@@ -32,8 +32,9 @@ def student_hidden(policy_dir: str | Path) -> list[int]:
 
 
 def initialise_from_policy(model, vec_normalize, policy_dir: str | Path) -> dict:
-    """Copy an exported policy's network into a TD3 model's actor (and its target), and fix the
-    training normalisation to the policy's own.  Refuses a policy that is not a plain network of
+    """Copy an exported policy's network into a TD3 model's actor (and its target) or an A2C
+    model's policy network and action layer (built with ReLU and a tanh-squashed output, i.e.
+    gSDE), and fix the training normalisation to the policy's own.  Refuses a policy that is not a plain network of
     the actor's shape (a residual, a gate, an ensemble, mirror averaging) or lacks normalisation.
     Returns the policy's metadata."""
     import torch
@@ -52,7 +53,14 @@ def initialise_from_policy(model, vec_normalize, policy_dir: str | Path) -> dict
         raise ValueError("fine-tuning from a policy needs normalize_obs = true (the policy's normalisation is applied there)")
     weights = load_file(str(folder / WEIGHTS_NAME))
     layers = [layer for layer in meta["network"] if layer["type"] == "linear"]
-    targets = [m for m in model.actor.mu if isinstance(m, torch.nn.Linear)]
+    if hasattr(model, "actor"):  # TD3
+        targets = [m for m in model.actor.mu if isinstance(m, torch.nn.Linear)]
+    else:  # A2C
+        pol = model.policy
+        hidden = [m for m in pol.mlp_extractor.policy_net if not isinstance(m, torch.nn.Linear)]
+        if not pol.squash_output or not all(isinstance(m, torch.nn.ReLU) for m in hidden):
+            raise ValueError(f"{folder}: the A2C policy must have ReLU layers and a squashed output (gSDE) to start as the policy's network")
+        targets = [m for m in pol.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)] + [pol.action_net]
     shapes = [(m.out_features, m.in_features) for m in targets]
     wanted = [tuple(weights[layer["weight"]].shape) for layer in layers]
     if shapes != wanted:
@@ -61,7 +69,8 @@ def initialise_from_policy(model, vec_normalize, policy_dir: str | Path) -> dict
         for m, layer in zip(targets, layers):
             m.weight.copy_(torch.as_tensor(weights[layer["weight"]]))
             m.bias.copy_(torch.as_tensor(weights[layer["bias"]]))
-    model.actor_target.load_state_dict(model.actor.state_dict())
+    if hasattr(model, "actor_target"):
+        model.actor_target.load_state_dict(model.actor.state_dict())
     rms = vec_normalize.obs_rms
     # A privileged critic's observation goes on past the student's: those values come scaled
     # to order one (sim.privileged) and pass through as they are.

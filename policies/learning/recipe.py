@@ -4,8 +4,9 @@ Three phases, each a part of this package run with the recipe's settings:
 
 1. **Imitation** (policies.learning.imitation): the privileged expert's demonstrations,
    behaviour cloning, DAgger rounds; the last stage is the student.
-2. **Fine-tuning** (policies.learning.training with init_policy): TD3 from the student's
-   weights, with the recipe's training config (its curriculum, anchor, tip-over constraint).
+2. **Fine-tuning** (policies.learning.training with init_policy): TD3 or A2C from the
+   student's weights, with the recipe's training config (its curriculum, anchor, tip-over
+   constraint).
 3. **Choice and export**: the checkpoint with the highest held-out success (ties: the
    later one, as docs/selection_rules.md fixes), exported to OUT/policy.
 
@@ -146,7 +147,7 @@ def run_recipe(name: str, out_dir: str | Path, seed: int = 0, log: Callable[[str
     train(config, out / "finetune", seed=seed, timesteps=recipe.timesteps, progress_bar=progress_bar, command=shlex.split(command) if command else None)
     for e in json.loads((out / "finetune" / "evaluations.json").read_text()):
         minutes = (e["wall_time"] - t0) / 60.0  # wall-clock, the evaluations' own time included
-        record["curve"].append({"phase": "fine-tuning", "label": f"TD3 {e['timesteps']} steps", "minutes": round(minutes, 2), "episodes": config.eval_episodes,
+        record["curve"].append({"phase": "fine-tuning", "label": f"{config.algo.upper()} {e['timesteps']} steps", "minutes": round(minutes, 2), "episodes": config.eval_episodes,
                                 "success_rate": e["success_rate"], "tip_overs": e["tip_overs"], "timesteps": e["timesteps"]})
     model, vecnorm, step = choose(out / "finetune", "best")
     export_model(model, out / "policy", vecnorm if vecnorm and vecnorm.exists() else None, out / "finetune" / "run.json")

@@ -82,8 +82,8 @@ class TrainConfig(Checked):
     # Train only the critic for this many steps first (callbacks.ActorWarmupCallback): A2C, and
     # TD3 whose actor starts from init_policy.
     actor_warmup_steps: int = setting(0, low=0)
-    # TD3: start the actor from an exported policy (an imitation student, policies.learning.finetune),
-    # keeping its observation normalisation; a path, or None for random weights.
+    # TD3 or A2C (with gSDE): start the actor from an exported policy (an imitation student,
+    # policies.learning.finetune), keeping its observation normalisation; a path, or None for random weights.
     init_policy: str | None = None
     # TD3 with init_policy: keep the actor near the student's actions, TD3+BC's loss with this
     # alpha (finetune.add_policy_anchor; smaller holds it closer); None: no anchor.
@@ -127,9 +127,9 @@ class TrainConfig(Checked):
         if self.env not in all_ids():
             raise ConfigError("env", f"must be one of {', '.join(all_ids())}; got {self.env!r}")
         for name, algo, why in (("pre_tanh_penalty", "td3", "its actor ends in a tanh"), ("mirror_augment", "td3", "it fills a replay buffer"),
-                                ("init_policy", "td3", "a student's network is a TD3 actor's shape"),
+                                ("anchor_alpha", "td3", "its anchor acts on the deterministic actor's output"),
                                 ("privileged_critic", "td3", "its critics are networks of their own")):
-            if getattr(self, name) and self.algo != algo:
+            if getattr(self, name) not in (None, False, 0.0) and self.algo != algo:
                 raise ConfigError(name, f"is for algo {algo!r} ({why}); got algo {self.algo!r}")
         if self.init_policy:
             if self.zero_init_output:
@@ -345,8 +345,15 @@ def train(
         from .finetune import student_hidden
 
         hidden = student_hidden(config.init_policy)
-        if policy_kwargs.setdefault("net_arch", hidden) != hidden:
+        arch = policy_kwargs.setdefault("net_arch", hidden)
+        if (arch.get("pi") if isinstance(arch, dict) else arch) != hidden:
             raise ConfigError("hyperparams.policy_kwargs.net_arch", f"must be the init_policy's hidden layers {hidden}; got {policy_kwargs['net_arch']}")
+        if config.algo == "a2c":  # the policy network in the student's shape: ReLU layers, a tanh at the end
+            if not hp.get("use_sde"):
+                raise ConfigError("hyperparams.use_sde", "must be true for A2C from init_policy: SB3 squashes A2C's actions by a tanh, as the student's, only with gSDE")
+            if policy_kwargs.setdefault("squash_output", True) is not True:
+                raise ConfigError("hyperparams.policy_kwargs.squash_output", "must be true for A2C from init_policy (the student's actions end in a tanh)")
+            policy_kwargs["activation_fn"] = torch.nn.ReLU
     builder = venv.get_attr("builder", indices=[0])[0]
     policy_class = "MlpPolicy"
     if config.privileged_critic:

@@ -19,7 +19,7 @@ from flipperctl.policies.learning.imitation import Student, actor_mlp, export_st
 from flipperctl.policies.learning.training import TrainConfig, train
 from flipperctl.policies.runtime.exported import load_policy
 
-from test_training import TINY  # (pytest puts this folder on the path)
+from test_training import TINY, TINY_A2C  # (pytest puts this folder on the path)
 
 
 @pytest.fixture(scope="module")
@@ -59,6 +59,30 @@ def test_actor_starts_as_the_student_with_its_normalisation(student_dir):
     venv.close()
 
 
+def test_a2c_policy_starts_as_the_student_with_its_normalisation(tmp_path, student_dir):
+    from stable_baselines3 import A2C
+
+    path = tmp_path / "a2c_ft.toml"
+    path.write_text(TINY_A2C.replace('reward = "dense"', f'reward = "dense"\ninit_policy = "{student_dir}"\nactor_warmup_steps = 1000')
+                    .replace("n_steps = 16", "n_steps = 16\nuse_sde = true").replace("[32, 32]", "[32, 32], log_std_init = -3.0"))
+    train(TrainConfig.load(path), tmp_path / "run", seed=0, timesteps=64, progress_bar=False)
+    model = A2C.load(str(tmp_path / "run" / "final_model.zip"), device="cpu")  # the critic learnt, the actor held: still the student
+    import pickle
+
+    with open(tmp_path / "run" / "final_vecnormalize.pkl", "rb") as fh:
+        norm = pickle.load(fh)
+    policy = load_policy(student_dir)
+    env = gym.make("Flipper-Flat-v0")
+    obs, _ = env.reset(seed=3)
+    for _ in range(5):
+        action, _ = model.predict(norm.normalize_obs(obs), deterministic=True)
+        np.testing.assert_allclose(action, policy(obs), atol=1e-5)
+        obs, *_ = env.step(action)
+    env.close()
+    mean = json.loads((student_dir / "policy.json").read_text())["observation_normalization"]["mean"]
+    np.testing.assert_array_equal(norm.obs_rms.mean, mean)
+
+
 def test_finetuning_holds_the_actor_until_the_warmup_then_trains_it(tmp_path, student_dir):
     from stable_baselines3 import TD3
 
@@ -95,8 +119,12 @@ def _actor_tensors(model):
 
 
 def test_finetuning_settings_are_checked(tmp_path, student_dir):
-    with pytest.raises(ConfigError, match="init_policy: is for algo 'td3'"):
-        TrainConfig(algo="a2c", init_policy=str(student_dir)).validate()
+    with pytest.raises(ConfigError, match="anchor_alpha: is for algo 'td3'"):
+        TrainConfig(algo="a2c", init_policy=str(student_dir), anchor_alpha=2.5).validate()
+    with pytest.raises(ConfigError, match="use_sde: must be true for A2C from init_policy"):
+        plain = tmp_path / "plain_a2c.toml"
+        plain.write_text(TINY_A2C.replace('reward = "dense"', f'reward = "dense"\ninit_policy = "{student_dir}"'))
+        train(TrainConfig.load(plain), tmp_path / "a2c_run", timesteps=10, progress_bar=False)
     with pytest.raises(ConfigError, match="init_policy: starts a policy that acts alone"):
         TrainConfig(algo="td3", init_policy=str(student_dir), residual_scale=0.4).validate()
     with pytest.raises(ConfigError, match="init_policy: must be the folder of an exported policy"):
