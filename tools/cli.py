@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+DEFAULT_TIMESTEPS = 200_000  # flipper train without --timesteps
+
 
 def _add_demo(sub) -> None:
     p = sub.add_parser(
@@ -50,7 +52,7 @@ def _add_train(sub) -> None:
     p.add_argument("--env", default=None, help="environment id (default: the config's, Flipper-Mixed-v0)")
     p.add_argument("--reward", default=None, choices=["sparse", "dense", "shaped", "custom"], help="reward preset (default: the config's)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
-    p.add_argument("--timesteps", type=int, default=200_000, help="total environment steps (default: 200000)")
+    p.add_argument("--timesteps", type=int, default=None, help=f"total environment steps (default: {DEFAULT_TIMESTEPS})")
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
     p.add_argument("--max-minutes", type=float, default=None, help="stop after this much wall time (default: the config's; 0: no limit)")
@@ -92,7 +94,7 @@ def _train(args) -> int:
         cfg,
         args.out,
         seed=args.seed,
-        timesteps=args.timesteps,
+        timesteps=DEFAULT_TIMESTEPS if args.timesteps is None else args.timesteps,
         resume=args.resume,
         reward=args.reward,
         env_id=args.env,
@@ -109,7 +111,8 @@ def _train_recipe(args) -> int:
 
     given = [flag for flag, value in (("--algo", args.algo), ("--config", args.config), ("--env", args.env), ("--reward", args.reward),
                                       ("--resume", args.resume), ("--init-policy", args.init_policy), ("--plant", args.plant),
-                                      ("--no-randomization", args.no_randomization), ("--n-envs", args.n_envs)) if value]
+                                      ("--no-randomization", args.no_randomization), ("--n-envs", args.n_envs), ("--timesteps", args.timesteps),
+                                      ("--max-minutes", args.max_minutes is not None), ("--stop-at-step", args.stop_at_step is not None)) if value]
     if given:
         raise SystemExit(f"error: --recipe states the training itself; drop {', '.join(given)}")
     t0 = time.time()

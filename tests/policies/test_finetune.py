@@ -261,6 +261,8 @@ def test_recipe_makes_a_policy_from_nothing_with_its_learning_curve(tmp_path, ca
     assert student["settings"]["first_seed"] == 201000 and student["settings"]["cloning"]["seed"] == 1
     with pytest.raises(SystemExit, match="--recipe states the training itself; drop --algo"):
         main(["train", "--recipe", str(recipe), "--algo", "td3", "--out", str(out)])
+    with pytest.raises(SystemExit, match="drop --timesteps, --max-minutes"):
+        main(["train", "--recipe", str(recipe), "--timesteps", "10", "--max-minutes", "0", "--out", str(out)])
     # The run is the measurement: `flipper bench recipes` collects it for BENCHMARKS.md.
     from flipperctl.integration.benchmark_report import render_recipes
 
