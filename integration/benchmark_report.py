@@ -343,10 +343,10 @@ def render_ceiling(rec: dict, root: Path = ROOT) -> list[str]:
     lines = _head("The expert's ceiling", rec,
                   "The privileged expert (`flipper eval --policy expert`, policies/learning/expert.py) plans with the simulator itself: "
                   f"every 0.5 s it copies the episode into a twin env, rolls `{ref}` and that plus nine flipper and compliance offsets "
-                  "1.5 s ahead there, and drives with the best. It sees the true state and is not deployable; what it crosses is what a "
+                  "1.5 s ahead there, and drives with the best where it also beats the rules over 3 s. It sees the true state and is not deployable; what it crosses is what a "
                   "flipper controller on this robot can cross (a lower bound: docs/expert_imitation.md says where it falls short), the "
                   "reference for every learned policy. The other rows are learned "
-                  "policies beside it (a student taught by imitation, a policy fine-tuned from it: docs/expert_imitation.md, "
+                  "policies beside it (a student taught by imitation, a policy fine-tuned from one: docs/expert_imitation.md, "
                   "docs/finetuning.md). Success on each suite "
                   f"with the 95% Wilson interval, and episodes won / lost by seed against `{ref}` (exact McNemar p). "
                   "Files: benchmarks/eval/LABEL_SUITE.json, each the output of `flipper eval --policy SPEC --suite SUITE --workers 1 "
