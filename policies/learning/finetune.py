@@ -34,9 +34,9 @@ def student_hidden(policy_dir: str | Path) -> list[int]:
 def initialise_from_policy(model, vec_normalize, policy_dir: str | Path) -> dict:
     """Copy an exported policy's network into a TD3 model's actor (and its target) or an A2C
     model's policy network and action layer (built with ReLU and a tanh-squashed output, i.e.
-    gSDE), and fix the training normalisation to the policy's own.  Refuses a policy that is not a plain network of
-    the actor's shape (a residual, a gate, an ensemble, mirror averaging) or lacks normalisation.
-    Returns the policy's metadata."""
+    gSDE), and fix the training normalisation to the policy's own.  Refuses a policy that is
+    not a plain network of the actor's shape (a residual, a gate, an ensemble, mirror
+    averaging) or lacks normalisation.  Returns the policy's metadata."""
     import torch
     from safetensors.numpy import load_file
 
