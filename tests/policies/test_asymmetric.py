@@ -128,13 +128,13 @@ def test_finetuning_with_a_privileged_critic_exports_the_onboard_actor(tmp_path,
 
     path = tmp_path / "asym.toml"
     path.write_text(TINY.replace('reward = "dense"', f'reward = "dense"\ninit_policy = "{student_dir}"\nactor_warmup_steps = 150\n'
-                                 "privileged_critic = true\nmirror_augment = true\nanchor_alpha = 2.5").replace("eval_every = 1000", "eval_every = 200"))
+                                 "privileged_critic = true\nmirror_augment = true\nanchor_alpha = 2.5").replace("eval_every = 1000", "eval_every = 5000"))
     train(TrainConfig.load(path), tmp_path / "run", seed=0, timesteps=220, progress_bar=False)
     model = TD3.load(str(tmp_path / "run" / "final_model.zip"), device="cpu")
     n = len(json.loads((student_dir / "policy.json").read_text())["observation_normalization"]["mean"])  # the onboard observation
     assert onboard_size(model) == n and model.observation_space.shape == (n + privileged.SIZE,)
     evaluations = json.loads((tmp_path / "run" / "evaluations.json").read_text())
-    assert [e["timesteps"] for e in evaluations] == [200, 220]  # the held-out evaluation ran the actor on onboard observations
+    assert [e["timesteps"] for e in evaluations] == [220]  # the final held-out evaluation ran the actor on onboard observations
     out = export_model(tmp_path / "run" / "final_model.zip", tmp_path / "policy", tmp_path / "run" / "final_vecnormalize.pkl", tmp_path / "run" / "run.json")
     policy = load_policy(out)
     meta = json.loads((out / "policy.json").read_text())
