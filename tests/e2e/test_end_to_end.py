@@ -21,7 +21,9 @@ POLICY = "shipped"
 
 
 @pytest.mark.parametrize("policy, terrain, difficulty, seed",
-                         [(POLICY, "stairs_up", 0.4, 0), (POLICY, "mixed", 0.5, 3), ("shipped-td3-ensemble", "step_up", 0.5, 2)])
+                         [(POLICY, "stairs_up", 0.4, 0), ("shipped-td3-ensemble", "step_up", 0.5, 2),
+                          # the longest episode of the three (10 s here): with -m slow, to keep `make test` in its budget
+                          pytest.param(POLICY, "mixed", 0.5, 3, marks=pytest.mark.slow)])
 def test_over_can_matches_the_simulator_episode(policy, terrain, difficulty, seed):
     env = make_eval_env(terrain, (difficulty, difficulty))
     try:
