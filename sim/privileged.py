@@ -54,8 +54,7 @@ def privileged_vector(env) -> np.ndarray:
     w, robot = env.world, env.robot
     st = w.true_state()
     rot = w.rotation()
-    g = 9.81
-    weight = w.total_mass * g
+    weight = w.total_mass * w.physics.gravity
     yaw = float(st.rpy[2])
     origin = w.base_frame_position()
     xs = np.asarray(PROFILE_X)

@@ -354,7 +354,7 @@ def train(
             if policy_kwargs.setdefault("squash_output", True) is not True:
                 raise ConfigError("hyperparams.policy_kwargs.squash_output", "must be true for A2C from init_policy (the student's actions end in a tanh)")
             policy_kwargs["activation_fn"] = torch.nn.ReLU
-    builder = venv.get_attr("builder", indices=[0])[0]
+    builder = venv.get_attr("builder", indices=[0])[0] if config.privileged_critic or config.mirror_augment else None
     policy_class = "MlpPolicy"
     if config.privileged_critic:
         from .asymmetric import AsymmetricTD3Policy
